@@ -1,0 +1,72 @@
+"""The ``ipcc-sim`` command line: one thin subcommand per pipeline stage.
+
+Each subcommand lives in ``ipcc_sim/cli/<name>.py`` and exposes ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``. Modules must import heavy dependencies
+(torch, highway-env) inside ``run`` so that ``ipcc-sim --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from ipcc_sim.errors import UserError
+
+#: subcommand name -> module under ipcc_sim.cli
+COMMANDS: dict[str, str] = {
+    "generate": "generate",
+    "inspect": "inspect",
+    "plot-scene": "plot_scene",
+    "export-av2": "export_av2",
+    "import-av2": "import_av2",
+    "train": "train",
+    "evaluate": "evaluate",
+    "collisions": "collisions",
+    "analyze": "analyze",
+    "closed-loop": "closed_loop",
+    "demo": "demo",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from ipcc_sim import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="ipcc-sim",
+        description="Closed-loop testbed for joint multi-agent trajectory prediction.",
+    )
+    parser.add_argument("--version", action="version", version=f"ipcc-sim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        try:
+            module = importlib.import_module(f"ipcc_sim.cli.{module_name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"ipcc_sim.cli.{module_name}":
+                continue  # stage not built yet
+            raise
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""The simulator's vehicle: an IDM/MOBIL vehicle with per-instance parameters and a stable track id."""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.vehicle.behavior import IDMVehicle
+
+from ipcc_sim.sim.behaviour import DriverParams
+
+
+class SimVehicle(IDMVehicle):
+    """IDMVehicle whose IDM/MOBIL parameters live on the instance, not the class.
+
+    highway-env's IntersectionEnv overwrites IDMVehicle *class* attributes process-wide; keeping
+    every parameter on the instance makes each scene independent of what ran before in the
+    process. Lanes are built with ``speed_limit=None`` so IDM tracks ``desired_speed`` (a driver
+    may want more or less than the road speed) instead of clipping it to the lane limit.
+    ``track_id`` is an attribute, so it survives ``copy.deepcopy``.
+
+    Attributes:
+        track_id: stable id within the scene.
+        desired_speed: the speed the driver wants when not yielding [m/s].
+        driver: the sampled DriverParams.
+        accel_noise: optional additive longitudinal acceleration [m/s2] for Monte Carlo rollouts.
+    """
+
+    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, **kwargs) -> None:
+        super().__init__(road, position, heading=heading, speed=speed, **kwargs)
+        self.track_id = -1
+        self.desired_speed = float(self.target_speed)
+        self.driver: DriverParams | None = None
+        self.accel_noise = 0.0
+        self.is_yielding = False
+        self.yield_timer = 0
+        self.leader = None  # the front vehicle behind this step's binding IDM term, or None
+        self._idm_calls: list[tuple[object, float]] = []
+
+    def apply_driver(self, driver: DriverParams, road_speed: float) -> None:
+        """Set this vehicle's parameters from ``driver``; desired speed = factor x road speed [m/s]."""
+        self.driver = driver
+        self.TIME_WANTED = driver.time_wanted
+        self.DISTANCE_WANTED = driver.distance_wanted
+        self.COMFORT_ACC_MAX = driver.comfort_acc_max
+        self.COMFORT_ACC_MIN = driver.comfort_acc_min
+        self.DELTA = driver.delta
+        self.POLITENESS = driver.politeness
+        self.LANE_CHANGE_MIN_ACC_GAIN = driver.lane_change_min_acc_gain
+        self.desired_speed = float(driver.speed_factor * road_speed)
+        self.target_speed = self.desired_speed
+
+    # ------------------------------------------------------- leader capture
+    # IDMVehicle.act computes its acceleration with `acceleration(self, front, rear)` on the current
+    # lane and, during a lane change, again for the target lane, keeping the minimum. Logging those
+    # calls (and discarding MOBIL's hypothetical ones) gives the leader the simulator actually used.
+    def acceleration(self, ego_vehicle=None, front_vehicle=None, rear_vehicle=None) -> float:
+        acc = super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+        if ego_vehicle is self:
+            self._idm_calls.append((front_vehicle, acc))
+        return acc
+
+    def change_lane_policy(self) -> None:
+        super().change_lane_policy()
+        self._idm_calls.clear()  # MOBIL's calls are what-ifs, not the decision
+
+    def act(self, action=None) -> None:
+        self._idm_calls.clear()
+        self.leader = None
+        super().act(action)
+        if self._idm_calls:
+            front, _ = min(self._idm_calls, key=lambda call: call[1])
+            self.leader = front
+        self._idm_calls.clear()
+        if self.accel_noise and not self.crashed:
+            self.action["acceleration"] = float(
+                np.clip(self.action["acceleration"] + self.accel_noise, -self.ACC_MAX, self.ACC_MAX)
+            )

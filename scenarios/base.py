@@ -1,0 +1,163 @@
+"""Common scenario configuration and the family interface every scenario implements."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from highway_env.road.lane import AbstractLane
+
+from ipcc_sim.core.scene import PROTOCOLS, Protocol
+from ipcc_sim.errors import UserError
+from ipcc_sim.sim.behaviour import BehaviourConfig, sample_driver
+from ipcc_sim.sim.road import LabelledRoad
+from ipcc_sim.sim.vehicles import SimVehicle
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Fields shared by every family. Family configs subclass this.
+
+    Attributes:
+        protocol: a name from ``ipcc_sim.core.scene.PROTOCOLS`` (interaction, nuscenes, av2).
+        sim_frequency: physics and IDM/MOBIL decision rate [Hz]; a multiple of 1/protocol.dt.
+        warmup: range of simulated time before the first recorded step [s], drawn per scene.
+        min_agents / max_agents: a scene keeps the max_agents vehicles nearest to the focus
+            point at t=0; fewer than min_agents -> the scene is re-drawn (next attempt seed).
+        map_radius: lane points farther than this from the focus are dropped [m].
+        lane_point_spacing: centerline sampling step [m].
+        vehicle_length / vehicle_width: size ranges [m], drawn per vehicle.
+        conflict_horizon: horizon of the priority-rule conflict predictor [s].
+        behaviour: IDM/MOBIL parameter ranges and driver-style mix.
+    """
+
+    protocol: str = "interaction"
+    sim_frequency: int = 10  # [Hz]
+    warmup: tuple[float, float] = (3.0, 6.0)  # [s]
+    min_agents: int = 4
+    max_agents: int = 16
+    map_radius: float = 120.0  # [m]
+    lane_point_spacing: float = 2.0  # [m]
+    vehicle_length: tuple[float, float] = (4.2, 5.4)  # [m]
+    vehicle_width: tuple[float, float] = (1.75, 2.1)  # [m]
+    conflict_horizon: float = 5.0  # [s]
+    behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
+
+    def __post_init__(self) -> None:
+        if self.protocol not in PROTOCOLS:
+            raise UserError(f"protocol: unknown {self.protocol!r}; choose one of {sorted(PROTOCOLS)}")
+        per_step = self.protocol_spec.dt * self.sim_frequency
+        if self.sim_frequency < 1 or abs(per_step - round(per_step)) > 1e-9 or round(per_step) < 1:
+            raise UserError(
+                f"sim_frequency: {self.sim_frequency} Hz is not an integer multiple of the protocol's "
+                f"{1 / self.protocol_spec.dt:g} Hz"
+            )
+        if not 1 <= self.min_agents <= self.max_agents:
+            raise UserError(
+                f"min_agents/max_agents: need 1 <= min_agents <= max_agents, got "
+                f"{self.min_agents}/{self.max_agents}"
+            )
+        for name in ("warmup", "vehicle_length", "vehicle_width"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise UserError(f"{name}: expected 0 <= low <= high, got {(lo, hi)}")
+        if self.vehicle_length[0] <= 0 or self.vehicle_width[0] <= 0:
+            raise UserError("vehicle_length/vehicle_width: sizes must be positive")
+        if self.map_radius <= 0 or self.lane_point_spacing <= 0 or self.conflict_horizon <= 0:
+            raise UserError("map_radius, lane_point_spacing and conflict_horizon must be positive")
+
+    @property
+    def protocol_spec(self) -> Protocol:
+        return PROTOCOLS[self.protocol]
+
+    @property
+    def steps_per_record(self) -> int:
+        """Simulator steps between two recorded steps."""
+        return int(round(self.protocol_spec.dt * self.sim_frequency))
+
+
+class ScenarioFamily:
+    """A scenario family: builds a seeded highway-env road, populates and feeds it.
+
+    Subclasses set ``name`` and ``config_cls`` and implement :meth:`make_network`,
+    :meth:`populate` and :meth:`focus`; :meth:`spawn` and :meth:`is_finished` are optional.
+    All randomness comes from the ``rng`` argument (a ``numpy.random.Generator``).
+    """
+
+    name: str = ""
+    config_cls: type[ScenarioConfig] = ScenarioConfig
+    enforce_priorities: bool = True
+
+    def make_road(self, cfg: ScenarioConfig, rng: np.random.Generator) -> LabelledRoad:
+        return LabelledRoad(
+            network=self.make_network(cfg),
+            np_random=rng,
+            neighbour_vehicles_connected_lanes=True,
+            conflict_horizon=cfg.conflict_horizon,
+            enforce_priorities=self.enforce_priorities,
+        )
+
+    def make_network(self, cfg: ScenarioConfig):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def populate(self, road: LabelledRoad, cfg: ScenarioConfig, rng: np.random.Generator) -> None:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def spawn(self, road: LabelledRoad, cfg: ScenarioConfig, rng: np.random.Generator, step: int) -> None:
+        """Called once per simulator step before acting; default: no new vehicles."""
+
+    def is_finished(self, vehicle: SimVehicle) -> bool:
+        """True once a vehicle has left the map and should be removed."""
+        lane = vehicle.lane
+        s, _ = lane.local_coordinates(vehicle.position)
+        graph = vehicle.road.network.graph
+        is_last = not graph.get(vehicle.lane_index[1])
+        return is_last and s > lane.length - 2.0
+
+    def focus(self, cfg: ScenarioConfig, positions_t0: np.ndarray) -> np.ndarray:
+        """(2,) world point [m] around which agents are selected, given all (N, 2) t=0 positions."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    # ---------------------------------------------------------------- helpers
+    def add_vehicle(
+        self,
+        road: LabelledRoad,
+        cfg: ScenarioConfig,
+        rng: np.random.Generator,
+        lane_index: tuple,
+        longitudinal: float,
+        road_speed: float,
+        route: list | None = None,
+        clearance: float = 8.0,
+    ) -> SimVehicle | None:
+        """Place a vehicle with sampled driver and size on a lane, unless it would overlap.
+
+        Consumes the same number of draws from ``rng`` whether or not the vehicle is placed, so
+        later draws don't depend on which placements succeeded.
+        """
+        driver = sample_driver(cfg.behaviour, rng)
+        length = float(rng.uniform(*cfg.vehicle_length))
+        width = float(rng.uniform(*cfg.vehicle_width))
+        speed_jitter = float(rng.uniform(0.85, 1.0))
+        lane = road.network.get_lane(lane_index)
+        position = lane.position(longitudinal, 0.0)
+        for other in road.vehicles:
+            if np.linalg.norm(other.position - position) < clearance + (length + other.LENGTH) / 2:
+                return None
+        v = SimVehicle(road, position, heading=lane.heading_at(longitudinal), speed=0.0)
+        v.LENGTH, v.WIDTH = length, width
+        v.diagonal = float(np.hypot(length, width))
+        v.apply_driver(driver, road_speed)
+        v.speed = speed_jitter * v.desired_speed
+        v.target_lane_index = lane_index
+        v.route = list(route) if route else None
+        v.track_id = road.next_track_id if hasattr(road, "next_track_id") else len(road.vehicles)
+        road.next_track_id = v.track_id + 1
+        v.on_state_update()
+        road.vehicles.append(v)
+        return v
+
+
+def lane_speed_free(width: float = AbstractLane.DEFAULT_WIDTH) -> dict:
+    """Keyword arguments for highway-env lanes: no speed limit (drivers track desired_speed)."""
+    return {"speed_limit": None, "width": width}

@@ -1,0 +1,136 @@
+"""Priority merge: an on-ramp joins the rightmost lane of a multi-lane road and ranks below it.
+
+highway-env's merge-v0 uses a plain Road (no priorities, so nobody ever yields); here the ramp
+lanes have priority 0 and the main road priority 1 on a LabelledRoad, so a ramp vehicle whose
+constant-speed path conflicts with a main-road vehicle yields to it (a recorded label).
+
+Geometry (world frame, x along the main road, y to the right):
+
+    a ──────────── b ────────────────── c        main road, ``main_lanes`` lanes, y = 0, 4, …
+    j ──── k ─╮ (sine ramp joins the rightmost lane at b)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env.road.lane import LineType, SineLane, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from scenarios.base import ScenarioConfig, ScenarioFamily, lane_speed_free
+
+LANE_WIDTH = 4.0  # [m]
+
+
+@dataclass(frozen=True)
+class MergeConfig(ScenarioConfig):
+    """Priority-merge scene parameters (speeds in m/s, lengths in m, densities per 100 m)."""
+
+    main_lanes: int = 2
+    main_speed: tuple[float, float] = (18.0, 22.0)  # [m/s] road speed, drawn per scene
+    ramp_speed: tuple[float, float] = (13.0, 17.0)  # [m/s]
+    main_density: tuple[float, float] = (1.5, 3.0)  # [veh / 100 m / lane]
+    ramp_density: tuple[float, float] = (2.0, 4.0)  # [veh / 100 m]
+    upstream_length: float = 260.0  # [m] a -> b
+    downstream_length: float = 260.0  # [m] b -> c
+    ramp_straight: float = 120.0  # [m] j -> k
+    ramp_merge: float = 90.0  # [m] k -> b (sine transition)
+    ramp_offset: float = 10.0  # [m] lateral distance of the ramp from the rightmost lane
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from ipcc_sim.errors import UserError
+
+        if not 1 <= self.main_lanes <= 5:
+            raise UserError(f"main_lanes: expected 1..5, got {self.main_lanes}")
+        for name in ("main_speed", "ramp_speed", "main_density", "ramp_density"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise UserError(f"{name}: expected 0 < low <= high, got {(lo, hi)}")
+
+
+class MergeFamily(ScenarioFamily):
+    name = "merge"
+    config_cls = MergeConfig
+
+    def make_network(self, cfg: MergeConfig) -> RoadNetwork:
+        net = RoadNetwork()
+        c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+        x_b = cfg.ramp_straight + cfg.ramp_merge
+        x_a = x_b - cfg.upstream_length
+        x_c = x_b + cfg.downstream_length
+        for i in range(cfg.main_lanes):
+            y = i * LANE_WIDTH
+            lines = [c if i == 0 else s, c if i == cfg.main_lanes - 1 else n]
+            kw = dict(line_types=lines, priority=1, **lane_speed_free(LANE_WIDTH))
+            net.add_lane("a", "b", StraightLane([x_a, y], [x_b, y], **kw))
+            net.add_lane("b", "c", StraightLane([x_b, y], [x_c, y], **kw))
+        y_right = (cfg.main_lanes - 1) * LANE_WIDTH
+        amp = cfg.ramp_offset / 2
+        y_ramp = y_right + cfg.ramp_offset
+        ramp_kw = dict(line_types=[c, c], priority=0, **lane_speed_free(LANE_WIDTH))
+        net.add_lane("j", "k", StraightLane([0.0, y_ramp], [cfg.ramp_straight, y_ramp], **ramp_kw))
+        net.add_lane(
+            "k",
+            "b",
+            SineLane(
+                [cfg.ramp_straight, y_ramp - amp],
+                [x_b, y_ramp - amp],
+                amp,
+                np.pi / cfg.ramp_merge,
+                np.pi / 2,
+                **ramp_kw,
+            ),
+        )
+        return net
+
+    def populate(self, road, cfg: MergeConfig, rng: np.random.Generator) -> None:
+        main_speed = float(rng.uniform(*cfg.main_speed))
+        ramp_speed = float(rng.uniform(*cfg.ramp_speed))
+        road.scene_speeds = {"main": main_speed, "ramp": ramp_speed}
+        main_rate = float(rng.uniform(*cfg.main_density)) / 100.0  # [veh/m/lane]
+        ramp_rate = float(rng.uniform(*cfg.ramp_density)) / 100.0  # [veh/m]
+        for i in range(cfg.main_lanes):
+            for s in _poisson_positions(rng, main_rate, cfg.upstream_length - 10.0, start=5.0):
+                self.add_vehicle(road, cfg, rng, ("a", "b", i), s, main_speed, route=_main_route(i))
+            for s in _poisson_positions(rng, main_rate, 0.4 * cfg.downstream_length, start=5.0):
+                self.add_vehicle(road, cfg, rng, ("b", "c", i), s, main_speed, route=[("b", "c", None)])
+        ramp_route = _ramp_route(cfg)
+        for s in _poisson_positions(rng, ramp_rate, cfg.ramp_straight - 5.0, start=5.0):
+            self.add_vehicle(road, cfg, rng, ("j", "k", 0), s, ramp_speed, route=ramp_route)
+        for s in _poisson_positions(rng, ramp_rate, 0.5 * cfg.ramp_merge, start=5.0):
+            self.add_vehicle(road, cfg, rng, ("k", "b", 0), s, ramp_speed, route=ramp_route[1:])
+
+    def spawn(self, road, cfg: MergeConfig, rng: np.random.Generator, step: int) -> None:
+        """Keep traffic flowing: each second, maybe enter a vehicle at each upstream end."""
+        if step % cfg.sim_frequency:
+            return
+        speeds = road.scene_speeds
+        main_p = float(np.mean(cfg.main_density)) / 100.0 * speeds["main"]  # [veh/s/lane]
+        ramp_p = float(np.mean(cfg.ramp_density)) / 100.0 * speeds["ramp"]
+        for i in range(cfg.main_lanes):
+            if rng.random() < min(main_p, 0.9):
+                self.add_vehicle(road, cfg, rng, ("a", "b", i), 0.0, speeds["main"], route=_main_route(i))
+        if rng.random() < min(ramp_p, 0.9):
+            self.add_vehicle(road, cfg, rng, ("j", "k", 0), 0.0, speeds["ramp"], route=_ramp_route(cfg))
+
+    def focus(self, cfg: MergeConfig, positions_t0: np.ndarray) -> np.ndarray:
+        x_b = cfg.ramp_straight + cfg.ramp_merge
+        return np.array([x_b - 20.0, (cfg.main_lanes - 1) * LANE_WIDTH], dtype=float)
+
+
+def _ramp_route(cfg: MergeConfig) -> list:
+    """Ramp vehicles join b -> c on the rightmost lane and stay there (the route names the lane,
+    so highway-env's route predictor doesn't put them on lane 0 of b -> c)."""
+    return [("j", "k", 0), ("k", "b", 0), ("b", "c", cfg.main_lanes - 1)]
+
+
+def _main_route(lane: int) -> list:
+    return [("a", "b", None), ("b", "c", None)]  # lane-free route: MOBIL may change lanes
+
+
+def _poisson_positions(rng: np.random.Generator, rate: float, length: float, start: float = 0.0) -> list:
+    """Longitudinal positions of a Poisson process of ``rate`` [1/m] on [start, length]."""
+    count = int(rng.poisson(rate * max(length - start, 0.0)))
+    return sorted(float(x) for x in rng.uniform(start, length, size=count))

@@ -126,13 +126,22 @@ class IntersectionFamily(ScenarioFamily):
             return
         for k in range(4):
             if rng.random() < road.arrival_rate:
-                self._add(road, cfg, rng, k, 0.0)
+                self._add(road, cfg, rng, k, 0.0, clearance=1.5 * road.scene_speed + 5.0)
 
-    def _add(self, road, cfg: IntersectionConfig, rng: np.random.Generator, k: int, s: float) -> None:
+    def _add(
+        self,
+        road,
+        cfg: IntersectionConfig,
+        rng: np.random.Generator,
+        k: int,
+        s: float,
+        clearance: float = 8.0,
+    ) -> None:
         turn = list(TURNS)[int(rng.choice(3, p=np.asarray(cfg.turn_probabilities)))]
         d = (k + TURNS[turn]) % 4
         route = [(f"o{k}", f"ir{k}", 0), (f"ir{k}", f"il{d}", 0), (f"il{d}", f"o{d}", 0)]
-        self.add_vehicle(road, cfg, rng, (f"o{k}", f"ir{k}", 0), s, road.scene_speed, route=route)
+        lane = (f"o{k}", f"ir{k}", 0)
+        self.add_vehicle(road, cfg, rng, lane, s, road.scene_speed, route=route, clearance=clearance)
 
     def is_finished(self, vehicle) -> bool:
         _from, _to, _ = vehicle.lane_index

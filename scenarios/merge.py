@@ -111,9 +111,27 @@ class MergeFamily(ScenarioFamily):
         ramp_p = float(np.mean(cfg.ramp_density)) / 100.0 * speeds["ramp"]
         for i in range(cfg.main_lanes):
             if rng.random() < min(main_p, 0.9):
-                self.add_vehicle(road, cfg, rng, ("a", "b", i), 0.0, speeds["main"], route=_main_route(i))
+                self.add_vehicle(
+                    road,
+                    cfg,
+                    rng,
+                    ("a", "b", i),
+                    0.0,
+                    speeds["main"],
+                    route=_main_route(i),
+                    clearance=_entry_clearance(speeds["main"]),
+                )
         if rng.random() < min(ramp_p, 0.9):
-            self.add_vehicle(road, cfg, rng, ("j", "k", 0), 0.0, speeds["ramp"], route=_ramp_route(cfg))
+            self.add_vehicle(
+                road,
+                cfg,
+                rng,
+                ("j", "k", 0),
+                0.0,
+                speeds["ramp"],
+                route=_ramp_route(cfg),
+                clearance=_entry_clearance(speeds["ramp"]),
+            )
 
     def focus(self, cfg: MergeConfig, positions_t0: np.ndarray) -> np.ndarray:
         x_b = cfg.ramp_straight + cfg.ramp_merge
@@ -124,6 +142,12 @@ def _ramp_route(cfg: MergeConfig) -> list:
     """Ramp vehicles join b -> c on the rightmost lane and stay there (the route names the lane,
     so highway-env's route predictor doesn't put them on lane 0 of b -> c)."""
     return [("j", "k", 0), ("k", "b", 0), ("b", "c", cfg.main_lanes - 1)]
+
+
+def _entry_clearance(speed: float) -> float:
+    """Free road [m] an entering vehicle needs ahead: 1.5 s at its speed plus 5 m (no pile-ups
+    when the queue reaches back to the entry)."""
+    return 1.5 * speed + 5.0
 
 
 def _main_route(lane: int) -> list:

@@ -27,7 +27,8 @@ class LabelledRoad(RegulatedRoad):
     * ``enforce_priorities=False`` turns the rules off (the follow family).
 
     Attributes:
-        yield_pairs: {(yielder_track_id, holder_track_id)} decided at the latest regulation tick.
+        yield_pairs: {(yielder_track_id, holder_track_id): (yielder_priority, holder_priority)}
+            decided at the latest regulation tick (lane priorities at decision time).
         yield_events: count of (tick, pair) decisions since construction.
     """
 
@@ -46,7 +47,7 @@ class LabelledRoad(RegulatedRoad):
         self.conflict_horizon = float(conflict_horizon)  # [s]
         self.conflict_step = float(conflict_step)  # [s]
         self.enforce_priorities = enforce_priorities
-        self.yield_pairs: set[tuple[int, int]] = set()
+        self.yield_pairs: dict[tuple[int, int], tuple[int, int]] = {}
         self.yield_events = 0
 
     def step(self, dt: float) -> None:
@@ -63,7 +64,7 @@ class LabelledRoad(RegulatedRoad):
             if getattr(v, "is_yielding", False):
                 v.target_speed = getattr(v, "desired_speed", v.target_speed)
                 v.is_yielding = False
-        self.yield_pairs = set()
+        self.yield_pairs = {}
         vehicles = [v for v in self.vehicles if isinstance(v, ControlledVehicle) and not v.crashed]
         predictions = {id(v): self.predict_along_route(v) for v in vehicles}
         for i in range(len(vehicles) - 1):
@@ -80,7 +81,8 @@ class LabelledRoad(RegulatedRoad):
                 yielder.target_speed = 0.0
                 yielder.is_yielding = True
                 yielder.yield_timer = 0
-                self.yield_pairs.add((getattr(yielder, "track_id", -1), getattr(holder, "track_id", -1)))
+                key = (getattr(yielder, "track_id", -1), getattr(holder, "track_id", -1))
+                self.yield_pairs[key] = (yielder.lane.priority, holder.lane.priority)
                 self.yield_events += 1
 
     def predict_along_route(self, v: ControlledVehicle) -> tuple[np.ndarray, np.ndarray]:

@@ -115,7 +115,7 @@ def _record_step(road, tracks: dict[int, _Track], t: int, T: int) -> None:
         leader = getattr(v, "leader", None)
         if leader is None or getattr(leader, "track_id", -1) < 0 or leader not in road.vehicles:
             continue
-        if abs(_wrap(leader.heading - v.heading)) > FOLLOW_MAX_HEADING_DIFF:
+        if abs(_wrap(leader.heading - v.heading)) > FOLLOW_MAX_HEADING_DIFF or not _on_path(v, leader):
             continue
         d = v.lane_distance_to(leader)
         gap = d - (v.LENGTH + leader.LENGTH) / 2.0
@@ -126,6 +126,18 @@ def _record_step(road, tracks: dict[int, _Track], t: int, T: int) -> None:
             continue
         tr.leader[t] = leader.track_id
         tr.gap[t] = gap
+
+
+def _on_path(v, leader) -> bool:
+    """Is the leader on the follower's lane, its target lane, its route, or a lane merging into them?
+
+    highway-env's neighbour search (with connected lanes) also returns vehicles on every branch
+    after a node, e.g. a straight-ahead vehicle while the follower turns left; those are other-lane
+    hits, not car following, and get no label.
+    """
+    path = {v.lane_index[:2], v.target_lane_index[:2]} | {r[:2] for r in (v.route or [])}
+    road = leader.lane_index[:2]
+    return road in path or road[1] in {p[1] for p in path}
 
 
 def _wrap(angle: float) -> float:

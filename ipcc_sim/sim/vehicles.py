@@ -48,6 +48,14 @@ class SimVehicle(IDMVehicle):
         self.desired_speed = float(driver.speed_factor * road_speed)
         self.target_speed = self.desired_speed
 
+    def step(self, dt: float) -> None:
+        # Drivers brake to a stop, never into reverse: highway-env lets speed go down to -MAX_SPEED,
+        # and IDM with a zero target speed (a yielder) or a too-close leader brakes past zero.
+        if not self.crashed and self.action:
+            floor = -max(self.speed, 0.0) / dt
+            self.action["acceleration"] = max(float(self.action.get("acceleration", 0.0)), floor)
+        super().step(dt)
+
     # ------------------------------------------------------- leader capture
     # IDMVehicle.act computes its acceleration with `acceleration(self, front, rear)` on the current
     # lane and, during a lane change, again for the target lane, keeping the minimum. Logging those

@@ -1,0 +1,62 @@
+"""LabelledRoad: the ghost-conflict fix and the recorded (yielder, holder) pairs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ipcc_sim.sim.simulate import step_road
+from scenarios import get_family, make_config
+
+
+def _running_road(name: str, steps: int, seed: int = 0):
+    fam, cfg = get_family(name), make_config(name)
+    rng = np.random.default_rng(seed)
+    road = fam.make_road(cfg, rng)
+    fam.populate(road, cfg, rng)
+    for step in range(steps):
+        step_road(fam, road, cfg, rng, step)
+    return fam, cfg, road, rng
+
+
+def test_route_prediction_starts_at_the_vehicle_not_a_lane_ahead():
+    """highway-env walks the route from route[0] after follow_road() popped the current lane.
+
+    Its first predicted point can then be a whole lane length ahead (a ghost conflict); ours
+    starts where the vehicle is, for every vehicle at every step.
+    """
+    fam, cfg, road, rng = _running_road("intersection", 0, seed=3)
+    ghosts, jumps = 0, []
+    for step in range(200):
+        step_road(fam, road, cfg, rng, step)
+        for v in road.vehicles:
+            pos, _ = road.predict_along_route(v)
+            reach = v.speed * road.conflict_step + 1.0
+            jumps.append(np.linalg.norm(pos[0] - v.position) - reach)
+            stock, _ = v.predict_trajectory_constant_speed(np.array([road.conflict_step]))
+            if np.linalg.norm(np.asarray(stock[0]) - v.position) > reach + 5.0:
+                ghosts += 1
+    assert max(jumps) <= 0.5
+    assert ghosts > 0, "the stock predictor jumps ahead somewhere (else this test proves nothing)"
+
+
+def test_recorded_yield_pairs_are_the_vehicles_told_to_yield():
+    fam, cfg, road, rng = _running_road("intersection", 0, seed=1)
+    seen = 0
+    by_id = {}
+    for step in range(300):
+        step_road(fam, road, cfg, rng, step)
+        by_id = {v.track_id: v for v in road.vehicles}
+        for (yielder, holder), (p_yield, p_hold) in road.yield_pairs.items():
+            if yielder in by_id and by_id[yielder].is_yielding:
+                y, h = by_id[yielder], by_id.get(holder)
+                assert y.target_speed == 0.0
+                assert h is not None and h is not y
+                assert p_yield <= p_hold, "the lower-priority vehicle yields (equal: the one behind)"
+                seen += 1
+    assert seen > 0
+
+
+def test_follow_family_never_regulates():
+    fam, cfg, road, rng = _running_road("follow", 60)
+    assert road.yield_events == 0
+    assert not any(v.is_yielding for v in road.vehicles)

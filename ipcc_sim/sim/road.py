@@ -6,6 +6,7 @@ import numpy as np
 from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
+from highway_env.vehicle.objects import Landmark
 
 
 class LabelledRoad(RegulatedRoad):
@@ -25,6 +26,9 @@ class LabelledRoad(RegulatedRoad):
     * ``conflict_horizon`` [s] is configurable (3 s in highway-env; 5 s lets yielders stop in time
       at merge speeds).
     * ``enforce_priorities=False`` turns the rules off (the follow family).
+    * :meth:`neighbour_vehicles` returns exactly what highway-env's does but memoises each
+      vehicle's lane coordinates per position, so the N vehicles acting in one step don't project
+      every other vehicle onto the same lanes N times (tested for equality against the stock one).
 
     Attributes:
         yield_pairs: {(yielder_track_id, holder_track_id): (yielder_priority, holder_priority)}
@@ -49,14 +53,121 @@ class LabelledRoad(RegulatedRoad):
         self.enforce_priorities = enforce_priorities
         self.yield_pairs: dict[tuple[int, int], tuple[int, int]] = {}
         self.yield_events = 0
+        self._coords: dict[tuple, tuple[float, bool]] = {}
+        self._lane_index_cache: dict[tuple, tuple[np.ndarray, list, dict]] = {}
+        self._cache_token: tuple | None = None
 
     def step(self, dt: float) -> None:
         self.steps += 1
         period = max(int(round(1.0 / dt / self.REGULATION_FREQUENCY)), 1)
         if self.enforce_priorities and self.steps % period == 0:
             self.enforce_road_rules()
-        # Road.step, skipping RegulatedRoad.step which would regulate a second time.
-        super(RegulatedRoad, self).step(dt)
+        self._integrate(dt)
+        self._clear_caches()
+
+    def act(self) -> None:
+        self._clear_caches()
+        super().act()
+
+    def _clear_caches(self) -> None:
+        self._coords.clear()
+        self._lane_index_cache.clear()
+        self._cache_token = (self.steps, len(self.vehicles), id(self.vehicles))
+
+    def __getstate__(self) -> dict:
+        # Memo tables are keyed by object ids: never carry them into a copy or a pickle.
+        state = self.__dict__.copy()
+        state["_coords"], state["_lane_index_cache"], state["_cache_token"] = {}, {}, None
+        return state
+
+    def _integrate(self, dt: float) -> None:
+        """Road.step (vehicle dynamics, then collisions) with a vectorised spherical pre-check.
+
+        highway-env's ``_is_colliding`` returns "no contact" when two centres are farther apart
+        than (diag_i + diag_j) / 2 + speed_i * dt; only the pairs that pass that very test are
+        handed to ``handle_collisions``, in the same order, so the outcome is identical.
+        """
+        vehicles = self.vehicles
+        for vehicle in vehicles:
+            vehicle.step(dt)
+        n = len(vehicles)
+        if n > 1:
+            pos = np.array([v.position for v in vehicles])  # (N, 2)
+            diag = np.array([v.diagonal for v in vehicles])  # (N,)
+            speed = np.array([v.speed for v in vehicles])  # (N,)
+            dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)  # (N, N)
+            reach = (diag[:, None] + diag[None, :]) / 2 + speed[:, None] * dt  # row i uses speed_i
+            close = np.triu(dist <= reach, k=1)
+            for i, j in zip(*np.nonzero(close)):
+                vehicles[i].handle_collisions(vehicles[j], dt)
+        for vehicle in vehicles:
+            for other in self.objects:
+                vehicle.handle_collisions(other, dt)
+
+    def _lane_coords(self, lane, obj) -> tuple[float, bool]:
+        """(longitudinal, on_lane with 1 m margin) of ``obj`` on ``lane``, memoised by position."""
+        key = (id(lane), id(obj), float(obj.position[0]), float(obj.position[1]))
+        hit = self._coords.get(key)
+        if hit is None:
+            s_v, lat_v = lane.local_coordinates(obj.position)
+            hit = (float(s_v), bool(lane.on_lane(obj.position, s_v, lat_v, margin=1)))
+            self._coords[key] = hit
+        return hit
+
+    def _project(self, lanes_offsets) -> tuple[np.ndarray, list, dict]:
+        """Every road object's coordinate on the first of ``lanes_offsets`` it is on (NaN: none)."""
+        objs = [v for v in self.vehicles + self.objects if not isinstance(v, Landmark)]
+        s_all = np.full(len(objs), np.nan)
+        for n, v in enumerate(objs):
+            for search_lane, offset in lanes_offsets:
+                s_v, on = self._lane_coords(search_lane, v)
+                if on:
+                    s_all[n] = s_v + offset
+                    break
+        return s_all, objs, {id(v): n for n, v in enumerate(objs)}
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        """Preceding and following vehicle of ``vehicle`` on ``lane_index`` (highway-env semantics)."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s = float(lane.local_coordinates(vehicle.position)[0])
+        lanes_offsets = [(lane, 0.0)]
+        if self.neighbour_vehicles_connected_lanes:
+            _from, _to, _id = lane_index
+            for next_lanes in self.network.graph.get(_to, {}).values():
+                if next_lanes:
+                    nxt = next_lanes[_id] if _id < len(next_lanes) else next_lanes[0]
+                    lanes_offsets.append((nxt, lane.length))
+            for to_dict in self.network.graph.values():
+                prev_lanes = to_dict.get(_from)
+                if prev_lanes:
+                    prev = prev_lanes[_id] if _id < len(prev_lanes) else prev_lanes[0]
+                    lanes_offsets.append((prev, -prev.length))
+        if self._cache_token != (self.steps, len(self.vehicles), id(self.vehicles)):
+            self._clear_caches()  # vehicles were added, removed or replaced since the last query
+        key = tuple(id(ln) for ln, _ in lanes_offsets)
+        cached = self._lane_index_cache.get(key)
+        if cached is None:
+            cached = self._project(lanes_offsets)
+            self._lane_index_cache[key] = cached
+        s_all, objs, index_of = cached
+        keep = np.ones(len(objs), dtype=bool) if len(objs) else np.zeros(0, dtype=bool)
+        me = index_of.get(id(vehicle))
+        if me is not None:
+            keep[me] = False
+        keep &= np.isfinite(s_all)
+        v_front = v_rear = None
+        ahead = keep & (s_all >= s)
+        if ahead.any():
+            s_front = s_all[ahead].min()
+            v_front = objs[int(np.flatnonzero(ahead & (s_all == s_front))[-1])]  # stock: last of ties
+        behind = keep & (s_all < s)
+        if behind.any():
+            s_rear = s_all[behind].max()
+            v_rear = objs[int(np.flatnonzero(behind & (s_all == s_rear))[0])]  # stock: first of ties
+        return v_front, v_rear
 
     def enforce_road_rules(self) -> None:
         """Release last tick's yielders, then find conflicts and make the lower-priority vehicle yield."""

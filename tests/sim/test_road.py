@@ -60,3 +60,21 @@ def test_follow_family_never_regulates():
     fam, cfg, road, rng = _running_road("follow", 60)
     assert road.yield_events == 0
     assert not any(v.is_yielding for v in road.vehicles)
+
+
+def test_memoised_neighbour_search_equals_highway_env():
+    from highway_env.road.road import Road
+
+    for name in ("merge", "intersection", "follow"):
+        fam, cfg, road, rng = _running_road(name, 0, seed=2)
+        compared = 0
+        for step in range(40):
+            step_road(fam, road, cfg, rng, step)
+            for v in road.vehicles[:12]:
+                lanes = {v.lane_index, v.target_lane_index, *road.network.side_lanes(v.lane_index)}
+                for lane_index in lanes:
+                    ours = road.neighbour_vehicles(v, lane_index)
+                    stock = Road.neighbour_vehicles(road, v, lane_index)
+                    assert ours[0] is stock[0] and ours[1] is stock[1]
+                    compared += 1
+        assert compared > 200

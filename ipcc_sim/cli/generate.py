@@ -41,9 +41,11 @@ def run(args: argparse.Namespace) -> int:
     )
     meta = json.loads(report.metadata_path.read_text())
     counts = meta.get("counts", {})
+    totals = {k: v for k, v in counts.items() if k != "splits"}
     print(
         f"wrote {report.out_dir}: {report.num_scenes} scenes "
         f"({report.shards_written} shards written, {report.shards_skipped} already complete) "
-        f"in {report.seconds:.1f} s; counts {json.dumps(counts, sort_keys=True)}"
+        f"in {report.seconds:.1f} s; counts {json.dumps(totals, sort_keys=True)} "
+        f"(per split: ipcc-sim inspect {report.out_dir})"
     )
     return 0

@@ -1,0 +1,30 @@
+"""``ipcc-sim demo``: the main job on the bundled small config, end to end in a few minutes."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "generate, inspect and plot small merge + intersection datasets; evaluate the bundled models"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo_out", help="output directory (default demo_out; resumable)")
+    p.add_argument("--scenes", type=int, default=40, help="scenes per family (default 40)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--workers", type=int, default=2, help="generation worker processes (default 2)")
+    p.add_argument("--families", default="merge,intersection", help="comma-separated families")
+    p.add_argument("--no-eval", action="store_true", help="skip evaluating the bundled checkpoints")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipcc_sim.demo import run_demo
+
+    run_demo(
+        out_dir=args.out,
+        families=[f.strip() for f in args.families.split(",") if f.strip()],
+        num_scenes=args.scenes,
+        seed=args.seed,
+        workers=args.workers,
+        evaluate=not args.no_eval,
+    )
+    return 0

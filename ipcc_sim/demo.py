@@ -1,0 +1,140 @@
+"""The demo job: bundled small configs -> datasets -> inspect -> plots -> bundled models evaluated."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+from ipcc_sim.data.atomic import write_json_atomic
+from ipcc_sim.errors import UserError
+
+#: Bundled checkpoints, in the order the comparison table lists them.
+BUNDLED_HEADS = ("marginal", "ipcc")
+
+
+def bundled_config(family: str) -> dict:
+    """The bundled small generation config of ``family`` (``ipcc_sim/configs/demo_<family>.json``)."""
+    ref = resources.files("ipcc_sim") / "configs" / f"demo_{family}.json"
+    if not ref.is_file():
+        known = sorted(
+            p.name[len("demo_") : -len(".json")]
+            for p in (resources.files("ipcc_sim") / "configs").iterdir()
+            if p.name.startswith("demo_")
+        )
+        raise UserError(f"--families: no bundled demo config for {family!r}; bundled: {', '.join(known)}")
+    return json.loads(ref.read_text())
+
+
+def bundled_checkpoints() -> dict[str, Path]:
+    """Bundled weights that exist (``ipcc_sim/assets/weights/<head>.pt``), by head name."""
+    root = resources.files("ipcc_sim") / "assets" / "weights"
+    found = {}
+    for head in BUNDLED_HEADS:
+        ref = root / f"{head}.pt"
+        if ref.is_file():
+            found[head] = Path(str(ref))
+    return found
+
+
+def _label_line(family: str, info: dict) -> str:
+    labels = info["labels"]
+    parts = [f"{k} {v['count']} ({v['per_100_agent_steps']:.2f}/100)" for k, v in labels.items()]
+    return (
+        f"{family:<13} {info['scenes']:>6} {info['agents']['total']:>7} {info['agent_steps']:>11}   "
+        + ", ".join(parts)
+    )
+
+
+def run_demo(
+    out_dir: str | Path,
+    families: list[str],
+    num_scenes: int,
+    seed: int,
+    workers: int,
+    evaluate: bool = True,
+) -> dict:
+    """Generate, inspect and plot one small dataset per family; evaluate bundled models on them.
+
+    Everything goes under ``out_dir``: ``data/<family>/`` (datasets, resumable), ``plots/`` (one
+    scene per family with its labels), ``metrics/<head>_<family>.json`` and ``summary.json``.
+    """
+    from ipcc_sim.data import DatasetReader, dataset_summary, read_scenes
+    from ipcc_sim.data.plot import plot_scene
+    from ipcc_sim.sim.generate import generate_dataset
+
+    if num_scenes < 1:
+        raise UserError(f"--scenes: expected a positive number of scenes, got {num_scenes}")
+    if not families:
+        raise UserError("--families: give at least one family")
+    out = Path(out_dir)
+    summary: dict = {"seed": seed, "scenes_per_family": num_scenes, "families": {}}
+    print(f"[1/3] generating {num_scenes} scenes per family into {out / 'data'}")
+    for family in families:
+        cfg = bundled_config(family)
+        report = generate_dataset(
+            family,
+            num_scenes=num_scenes,
+            out_dir=out / "data" / family,
+            seed=seed,
+            workers=workers,
+            overrides=cfg,
+            scenes_per_shard=max(num_scenes // 4, 1),
+            progress=True,
+        )
+        summary["families"][family] = {"generation_seconds": round(report.seconds, 2)}
+
+    print("[2/3] inspecting and plotting")
+    print(f"{'family':<13} {'scenes':>6} {'agents':>7} {'agent-steps':>11}   labels (per 100 agent-steps)")
+    for family in families:
+        ds = out / "data" / family
+        info = dataset_summary(DatasetReader(ds))
+        if not info["ok"]:
+            raise UserError(f"{ds}: the generated dataset failed validation: {'; '.join(info['problems'])}")
+        print(_label_line(family, info))
+        scenes = read_scenes(ds)
+        # Plot the most interactive scene: most yield labels, then most follow labels.
+        pick = max(scenes, key=lambda s: (int(s.yield_to.sum()), int(s.follow.sum())))
+        png = plot_scene(pick, out / "plots" / f"{family}_{pick.scenario_id}.png")
+        counts = {k: info[k] for k in ("scenes", "agents", "agent_steps", "labels")}
+        summary["families"][family].update(counts=counts, plot=str(png))
+        print(f"    plot: {png}")
+
+    summary["evaluation"] = {}
+    checkpoints = bundled_checkpoints() if evaluate else {}
+    if evaluate and not checkpoints:
+        print("[3/3] no bundled checkpoints in this build: evaluation skipped")
+    elif checkpoints:
+        summary["evaluation"] = _evaluate(out, families, checkpoints)
+    write_json_atomic(out / "summary.json", summary)
+    print(f"summary: {out / 'summary.json'}")
+    return summary
+
+
+def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> dict:
+    from ipcc_sim.data import read_scenes
+    from ipcc_sim.evaluate import evaluate_checkpoint
+
+    print(f"[3/3] evaluating the bundled checkpoints ({', '.join(checkpoints)}) on every scene")
+    rows = {}
+    cols = ("minJointADE", "minJointFDE", "sceneNLL", "box coll.")
+    print(f"{'family':<13} {'head':<9} " + " ".join(f"{c:>11}" for c in cols))
+    for family in families:
+        scenes = read_scenes(out / "data" / family)
+        for head, ck in checkpoints.items():
+            report = evaluate_checkpoint(
+                ck,
+                scenes,
+                out / "metrics" / f"{head}_{family}.json",
+                predictions_path=out / "predictions" / f"{head}_{family}.npz",
+                dataset_id=f"demo/{family}",
+            )
+            m = report["metrics"]
+            coll = (report.get("collisions") or {}).get("box", {}).get("top1_rate", float("nan"))
+            rows[f"{family}/{head}"] = {k: m[k] for k in ("min_joint_ade", "min_joint_fde", "scene_nll")}
+            rows[f"{family}/{head}"]["box_collision_top1"] = coll
+            print(
+                f"{family:<13} {head:<9} {m['min_joint_ade']:>11.3f} {m['min_joint_fde']:>11.3f} "
+                f"{m['scene_nll']:>11.2f} {coll:>11.3f}"
+            )
+    return rows

@@ -1,0 +1,29 @@
+"""The README's main job: ``ipcc-sim demo`` on the bundled config, small."""
+
+from __future__ import annotations
+
+import json
+
+from ipcc_sim.cli import main
+
+
+def test_demo_generates_inspects_and_plots(tmp_path, capsys):
+    out = tmp_path / "demo"
+    args = ["--scenes", "2", "--families", "merge", "--workers", "1", "--no-eval"]
+    rc = main(["demo", "--out", str(out), *args])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    merge = summary["families"]["merge"]
+    assert merge["counts"]["scenes"] == 2
+    assert merge["counts"]["labels"]["follow"]["count"] > 0
+    png = out / "plots" / merge["plot"].split("/")[-1]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "merge" in capsys.readouterr().out
+
+
+def test_demo_rejects_unknown_family(tmp_path, capsys):
+    rc = main(["demo", "--out", str(tmp_path / "d"), "--families", "roundabout", "--no-eval"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--families" in err and "roundabout" in err and "Traceback" not in err
+    assert not (tmp_path / "d").exists()

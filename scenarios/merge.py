@@ -96,11 +96,11 @@ class MergeFamily(ScenarioFamily):
                 self.add_vehicle(road, cfg, rng, ("a", "b", i), s, main_speed, route=_main_route(i))
             for s in _poisson_positions(rng, main_rate, 0.4 * cfg.downstream_length, start=5.0):
                 self.add_vehicle(road, cfg, rng, ("b", "c", i), s, main_speed, route=[("b", "c", None)])
-        ramp_route = _ramp_route(cfg)
+        route = ramp_route(cfg)
         for s in _poisson_positions(rng, ramp_rate, cfg.ramp_straight - 5.0, start=5.0):
-            self.add_vehicle(road, cfg, rng, ("j", "k", 0), s, ramp_speed, route=ramp_route)
+            self.add_vehicle(road, cfg, rng, ("j", "k", 0), s, ramp_speed, route=route)
         for s in _poisson_positions(rng, ramp_rate, 0.5 * cfg.ramp_merge, start=5.0):
-            self.add_vehicle(road, cfg, rng, ("k", "b", 0), s, ramp_speed, route=ramp_route[1:])
+            self.add_vehicle(road, cfg, rng, ("k", "b", 0), s, ramp_speed, route=route[1:])
 
     def spawn(self, road, cfg: MergeConfig, rng: np.random.Generator, step: int) -> None:
         """Keep traffic flowing: each second, maybe enter a vehicle at each upstream end."""
@@ -129,7 +129,7 @@ class MergeFamily(ScenarioFamily):
                 ("j", "k", 0),
                 0.0,
                 speeds["ramp"],
-                route=_ramp_route(cfg),
+                route=ramp_route(cfg),
                 clearance=_entry_clearance(speeds["ramp"]),
             )
 
@@ -138,7 +138,7 @@ class MergeFamily(ScenarioFamily):
         return np.array([x_b - 20.0, (cfg.main_lanes - 1) * LANE_WIDTH], dtype=float)
 
 
-def _ramp_route(cfg: MergeConfig) -> list:
+def ramp_route(cfg: MergeConfig) -> list:
     """Ramp vehicles join b -> c on the rightmost lane and stay there (the route names the lane,
     so highway-env's route predictor doesn't put them on lane 0 of b -> c)."""
     return [("j", "k", 0), ("k", "b", 0), ("b", "c", cfg.main_lanes - 1)]

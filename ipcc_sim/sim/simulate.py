@@ -54,12 +54,15 @@ def simulate_scene(family, cfg, base_seed: int, index: int) -> Scene:
     )
 
 
-def step_road(family, road, cfg, rng: np.random.Generator, step: int) -> None:
-    """One simulator step: spawn, act, integrate, remove vehicles that left the map."""
+def step_road(family, road, cfg, rng: np.random.Generator, step: int, keep=None) -> None:
+    """One simulator step: spawn, act, integrate, remove vehicles that left the map.
+
+    ``keep`` (e.g. a planner-driven ego) is never removed, even once it has left the map.
+    """
     family.spawn(road, cfg, rng, step)
     road.act()
     road.step(1.0 / cfg.sim_frequency)
-    road.vehicles = [v for v in road.vehicles if not family.is_finished(v)]
+    road.vehicles = [v for v in road.vehicles if v is keep or not family.is_finished(v)]
 
 
 def _simulate_once(family, cfg, seed: int, scenario_id: str) -> Scene | None:
@@ -156,7 +159,7 @@ def _assemble(family, cfg, road, tracks, yields, seed: int, scenario_id: str) ->
     chosen = sorted(chosen)  # track order: ascending id
     A, T = len(chosen), proto.num_steps
     index_of = {tid: a for a, tid in enumerate(chosen)}
-    lanes, lane_index_of = _lane_map(road, cfg, focus)
+    lanes, lane_index_of = lane_map(road, cfg, focus)
 
     position = np.stack([tracks[tid].position for tid in chosen])  # (A, T, 2)
     heading = np.stack([tracks[tid].heading for tid in chosen])  # (A, T)
@@ -207,7 +210,7 @@ def _assemble(family, cfg, road, tracks, yields, seed: int, scenario_id: str) ->
     return scene.validate()
 
 
-def _lane_map(road, cfg, focus: np.ndarray) -> tuple[LaneMap, dict]:
+def lane_map(road, cfg, focus: np.ndarray) -> tuple[LaneMap, dict]:
     """Sample every lane's centerline, keep points within map_radius of the focus."""
     ids, polylines, widths, index_of = [], [], [], {}
     for _from, tos in road.network.graph.items():

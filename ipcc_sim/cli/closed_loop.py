@@ -1,0 +1,74 @@
+"""``ipcc-sim closed-loop``: planners drive the ego in the family envs; metrics per family x planner."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run closed-loop episodes (families x policies x seeds) and write metrics with 95% CIs"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="merge, intersection, follow, a comma list, or 'all'")
+    p.add_argument(
+        "--policy", required=True, help="idm, sampling, sampling-marginal, sampling-cv, oracle, list, all"
+    )
+    p.add_argument("--episodes", type=int, required=True, help="episodes per (scenario, policy, seed)")
+    p.add_argument("--seed", default="0", help="base seed, or a comma list of base seeds (default 0)")
+    p.add_argument("--out", required=True, help="results JSON (summary + per-episode records)")
+    p.add_argument("--video", help="also write the first episode as .gif or .mp4")
+    p.add_argument("--predictor", default="cv", help="cv (default) or checkpoint:PATH")
+    p.add_argument("--max-steps", type=int, default=250, help="episode length limit [steps of 0.1 s]")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--progress", action="store_true", help="print one line per finished episode")
+
+
+def _names(value: str, all_names, what: str) -> list[str]:
+    from ipcc_sim.errors import UserError
+
+    names = list(all_names) if value == "all" else [v.strip() for v in value.split(",") if v.strip()]
+    bad = [n for n in names if n not in all_names]
+    if bad or not names:
+        raise UserError(f"--{what}: unknown {bad or value!r}; choose from {list(all_names)} or 'all'")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipcc_sim.closed_loop import EpisodeSpec, run_episode, run_sweep, write_video
+    from ipcc_sim.data.atomic import write_json_atomic
+    from ipcc_sim.envs import FAMILY_ENV
+    from ipcc_sim.errors import UserError
+    from policies import PLANNERS
+
+    families = _names(args.scenario, tuple(FAMILY_ENV), "scenario")
+    planners = _names(args.policy, PLANNERS, "policy")
+    try:
+        seeds = [int(s) for s in str(args.seed).split(",")]
+    except ValueError:
+        raise UserError(
+            f"--seed: expected an integer or a comma list of integers, got {args.seed!r}"
+        ) from None
+    if args.max_steps < 1:
+        raise UserError("--max-steps must be >= 1")
+    if args.video and not args.video.lower().endswith((".gif", ".mp4")):
+        raise UserError(f"--video: {args.video} must end in .gif or .mp4")
+    result = run_sweep(
+        families, planners, seeds, args.episodes, workers=args.workers, backend=args.backend,
+        predictor=args.predictor, max_steps=args.max_steps, progress=args.progress,
+    )  # fmt: skip
+    write_json_atomic(args.out, result)
+    for key, row in result["summary"].items():
+        c, pr, rc = row["collision"], row["progress_m"], row["route_completion"]
+        print(
+            f"{key:32s} n={c['n']:3d} collision {c['mean']:.3f} [{c['lo']:.3f}, {c['hi']:.3f}]  "
+            f"progress {pr['mean']:6.1f} ± {pr['ci']:.1f} m  completion {rc['mean']:.2f} ± {rc['ci']:.2f}"
+        )
+    if args.video:
+        frames: list = []
+        run_episode(
+            EpisodeSpec(families[0], planners[0], seeds[0], 0, args.predictor, args.max_steps), frames
+        )
+        write_video(frames, args.video)
+        print(f"wrote {args.video} ({len(frames)} frames)")
+    print(f"wrote {args.out} in {result['seconds']:.1f} s")
+    return 0

@@ -1,0 +1,174 @@
+"""Closed-loop sweeps: episodes over families x planners x seeds, in processes or on Ray."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ipcc_sim.closed_loop.metrics import aggregate, episode_metrics
+from ipcc_sim.errors import UserError
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode: family, planner, base seed and episode index (seeds derive from both)."""
+
+    family: str
+    planner: str
+    seed: int
+    episode: int
+    predictor: str = "cv"
+    max_steps: int = 250
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The env seed of episode ``episode`` of base seed ``seed`` (independent of planner, order, workers)."""
+    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
+
+
+def make_env(family: str, predictor: str = "cv", max_steps: int = 250, render_mode: str | None = None):
+    """The unwrapped env of ``family`` (no gymnasium wrappers: the runner reads ego/road directly)."""
+    import gymnasium
+
+    from ipcc_sim.envs import FAMILY_ENV, register_envs
+
+    register_envs()
+    if family not in FAMILY_ENV:
+        raise UserError(f"unknown scenario {family!r}; choose one of {sorted(FAMILY_ENV)}")
+    env = gymnasium.make(
+        FAMILY_ENV[family], config={"max_steps": max_steps}, predictor=predictor, render_mode=render_mode
+    )
+    return env.unwrapped
+
+
+def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
+    """Run one episode; returns {family, planner, seed, episode, env_seed, metrics}.
+
+    ``frames``: if a list is given, an rgb frame per step is appended to it.
+    """
+    from policies import make_planner
+
+    planner = make_planner(spec.planner)
+    predictor = planner.predictor or spec.predictor
+    env = make_env(spec.family, predictor, spec.max_steps, "rgb_array" if frames is not None else None)
+    env_seed = episode_seed(spec.seed, spec.episode)
+    obs, info = env.reset(seed=env_seed)
+    planner.reset(env, env_seed)
+    ego_id = info["ego_track_id"]
+    log = {"acc": [info["ego_acceleration"]], "dt": env.dt, "ttc": [info["ttc"]], "pred_latency": [],
+           "plan_latency": [], "npc_crashed": set()}  # fmt: skip
+    seen_crashed = {tid for tid, c in info["collisions"].items() if c}
+    if frames is not None:
+        frames.append(env.render())
+    while True:
+        t0 = time.perf_counter()
+        action = planner.act(obs, env)
+        log["plan_latency"].append(time.perf_counter() - t0)
+        obs, _reward, terminated, truncated, info = env.step(action)
+        log["pred_latency"].append(env.last_prediction_latency_s)
+        log["acc"].append(info["ego_acceleration"])
+        log["ttc"].append(info["ttc"])
+        for tid, crashed in info["collisions"].items():
+            new = crashed and tid != ego_id and tid not in seen_crashed
+            if new and not info["ego_crashed"] and ego_id not in info["box_overlaps"].get(tid, []):
+                log["npc_crashed"].add(tid)
+            if crashed:
+                seen_crashed.add(tid)
+        if frames is not None:
+            frames.append(env.render())
+        if terminated or truncated:
+            break
+    log["crashed"] = info["ego_crashed"]
+    log["progress_m"] = info["progress_m"]
+    log["route_completion"] = info["route_completion"]
+    env.close()
+    return {
+        "family": spec.family,
+        "planner": spec.planner,
+        "seed": spec.seed,
+        "episode": spec.episode,
+        "env_seed": env_seed,
+        "metrics": episode_metrics(log),
+    }
+
+
+def run_sweep(
+    families: Sequence[str],
+    planners: Sequence[str],
+    seeds: Sequence[int],
+    episodes: int,
+    workers: int = 1,
+    backend: str = "local",
+    predictor: str = "cv",
+    max_steps: int = 250,
+    progress: bool = False,
+) -> dict:
+    """All episodes of families x planners x seeds x range(episodes); records and the aggregate.
+
+    Results are identical for any worker count or backend (each episode is seeded by (seed,
+    episode) alone and records are sorted).
+    """
+    from policies import PLANNERS
+
+    for p in planners:
+        if p not in PLANNERS:
+            raise UserError(f"unknown policy {p!r}; choose one of {list(PLANNERS)}")
+    if episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {episodes}")
+    specs = [
+        EpisodeSpec(f, p, s, e, predictor, max_steps)
+        for f in families
+        for p in planners
+        for s in seeds
+        for e in range(episodes)
+    ]
+    t0 = time.perf_counter()
+    if backend == "ray":
+        records = _run_ray(specs)
+    elif backend == "local":
+        records = _run_local(specs, workers, progress)
+    else:
+        raise UserError(f"unknown backend {backend!r}; use local or ray")
+    records.sort(key=lambda r: (r["family"], r["planner"], r["seed"], r["episode"]))
+    return {
+        "config": {"families": list(families), "planners": list(planners), "seeds": list(seeds),
+                   "episodes_per_seed": episodes, "predictor": predictor, "max_steps": max_steps},
+        "seconds": time.perf_counter() - t0,
+        "summary": aggregate(records),
+        "episodes": records,
+    }  # fmt: skip
+
+
+def _run_local(specs: list[EpisodeSpec], workers: int, progress: bool) -> list[dict]:
+    if workers <= 1:
+        out = []
+        for n, s in enumerate(specs):
+            out.append(run_episode(s))
+            if progress:
+                print(
+                    f"[{n + 1}/{len(specs)}] {s.family}/{s.planner} seed {s.seed} ep {s.episode}", flush=True
+                )
+        return out
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        out = []
+        for n, rec in enumerate(pool.map(run_episode, specs, chunksize=1)):
+            out.append(rec)
+            if progress:
+                print(f"[{n + 1}/{len(specs)}] {rec['family']}/{rec['planner']}", flush=True)
+        return out
+
+
+def _run_ray(specs: list[EpisodeSpec]) -> list[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("backend 'ray' needs the optional extra: pip install 'ipcc-sim[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(ignore_reinit_error=True)
+    task = ray.remote(run_episode)
+    return list(ray.get([task.remote(s) for s in specs]))

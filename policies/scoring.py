@@ -1,0 +1,73 @@
+"""Planner risk: share of (probability-weighted) sampled futures in which an ego plan's box hits another box.
+
+The one place the planners touch collision geometry: a vectorised exact separating-axis test
+(``ipcc_sim.collision.geometry.sat_penetration``) with a safety margin. The FCL-confirmed
+``box_collisions`` is the counting rule for metrics; a cost only needs the numpy SAT.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ipcc_sim.collision.geometry import sat_penetration
+
+
+def plan_collision_risk(
+    ego_pos: np.ndarray,
+    ego_yaw: np.ndarray,
+    ego_size: tuple[float, float],
+    others: np.ndarray,
+    others_yaw: np.ndarray,
+    others_length: np.ndarray,
+    others_width: np.ndarray,
+    others_valid: np.ndarray,
+    mode_probs: np.ndarray,
+    margin: tuple[float, float] = (1.0, 0.4),
+    discount: float = 0.97,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Risk of each ego plan against K sampled futures of N others in M modes.
+
+    A plan collides in a (sample, mode) world at step t when its box, inflated by ``margin``
+    (length, width) [m], overlaps a valid other's box (penetration > 0). Its risk is
+    Σ_m p_m · mean_k discount^t* over the worlds where it collides (t* the first colliding step),
+    so a collision in 1 s weighs more than one in 3 s.
+
+    Args:
+        ego_pos: (C, F, 2) [m]; ego_yaw: (C, F) [rad]; ego_size: (length, width) [m].
+        others: (K, M, N, F, 2) sampled centres [m]; others_yaw: (M, N, F) [rad].
+        others_length, others_width: (N,) [m]; others_valid: (N,) bool.
+        mode_probs: (M,) summing to 1.
+
+    Returns:
+        risk (C,) in [0, 1] and collided (C, K, M) bool.
+    """
+    C, F, _ = ego_pos.shape
+    K, M, N = others.shape[:3]
+    if others.shape != (K, M, N, F, 2) or others_yaw.shape != (M, N, F):
+        raise ValueError(f"others {others.shape} / others_yaw {others_yaw.shape} do not match F={F}")
+    idx = np.flatnonzero(others_valid)
+    if len(idx) == 0:
+        return np.zeros(C), np.zeros((C, K, M), dtype=bool)
+    o = others[:, :, idx]  # (K, M, n, F, 2)
+    oy = others_yaw[:, idx]  # (M, n, F)
+    d = o[None] - ego_pos[:, None, None, None]  # (C, K, M, n, F, 2) other centre minus ego centre
+    hl_e, hw_e = ego_size[0] / 2 + margin[0] / 2, ego_size[1] / 2 + margin[1] / 2
+    hlo, hwo = others_length[idx] / 2, others_width[idx] / 2  # (n,)
+    # Bounding circles first: only (plan, world, other, step) entries whose circles touch get the SAT.
+    reach = np.hypot(hl_e, hw_e) + np.hypot(hlo, hwo)  # (n,)
+    near = (d * d).sum(-1) < (reach * reach)[None, None, None, :, None]  # (C, K, M, n, F)
+    c, k, m, a, t = np.nonzero(near)
+    pen = np.full(near.shape, -1.0)
+    if len(c):
+        dd = d[c, k, m, a, t]  # (q, 2)
+        ye, yo = ego_yaw[c, t], oy[m, a, t]
+        pen[c, k, m, a, t] = sat_penetration(
+            dd[:, 0], dd[:, 1], np.cos(ye), np.sin(ye), np.full(len(c), hl_e), np.full(len(c), hw_e),
+            np.cos(yo), np.sin(yo), hlo[a], hwo[a],
+        )  # fmt: skip
+    hit_t = (pen > 0).any(axis=3)  # (C, K, M, F)
+    collided = hit_t.any(axis=-1)  # (C, K, M)
+    first = np.argmax(hit_t, axis=-1)  # (C, K, M)
+    weight = np.where(collided, discount ** first.astype(np.float64), 0.0)
+    risk = (weight.mean(axis=1) * np.asarray(mode_probs)[None]).sum(axis=-1)  # (C,)
+    return risk, collided

@@ -1,0 +1,74 @@
+"""Closed-loop runner: metric definitions, worker-count independence, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ipcc_sim.cli import main
+from ipcc_sim.closed_loop import EPISODE_METRICS, episode_metrics, mean_ci, run_sweep
+
+
+def test_jerk_and_ttc_metrics_closed_form():
+    log = {
+        "acc": [0.0, 1.0, 1.0, 0.0],
+        "dt": 0.1,
+        "crashed": False,
+        "progress_m": 12.0,
+        "route_completion": 1.0,
+        "ttc": [5.0, 2.5, 3.0],
+        "pred_latency": [0.001, 0.003],
+        "plan_latency": [0.01],
+        "npc_crashed": {4},
+    }
+    m = episode_metrics(log)
+    assert m["rms_jerk"] == pytest.approx(np.sqrt(200 / 3))  # jerk 10, 0, -10 m/s3
+    assert m["max_abs_jerk"] == pytest.approx(10.0)
+    assert m["min_ttc_s"] == 2.5 and m["success"] == 1.0 and m["collision"] == 0.0
+    assert m["prediction_latency_ms"] == pytest.approx(2.0) and m["npc_collisions"] == 1.0
+    assert set(m) == set(EPISODE_METRICS)
+
+
+def test_binary_metrics_get_a_wilson_interval():
+    ci = mean_ci([0] * 45 + [1] * 5)
+    assert ci["mean"] == 0.1 and 0.03 < ci["lo"] < 0.05 and 0.2 < ci["hi"] < 0.23
+    zero = mean_ci([0] * 10)
+    assert zero["lo"] == 0.0 and zero["hi"] > 0.2  # no collisions in 10 is not "rate 0 ± 0"
+
+
+def test_sweep_results_do_not_depend_on_worker_count():
+    kw = dict(families=["follow"], planners=["idm"], seeds=[0, 1], episodes=1, max_steps=15)
+    one = run_sweep(workers=1, **kw)
+    two = run_sweep(workers=2, **kw)
+    strip = lambda r: [{k: v for k, v in e.items()} for e in r["episodes"]]  # noqa: E731
+    for a, b in zip(strip(one), strip(two)):
+        lat = ("prediction_latency_ms", "planner_latency_ms")
+        assert {k: v for k, v in a["metrics"].items() if k not in lat} == {
+            k: v for k, v in b["metrics"].items() if k not in lat
+        }
+    assert one["episodes"][0]["env_seed"] != one["episodes"][1]["env_seed"]
+
+
+def test_cli_writes_results_and_a_gif(tmp_path):
+    out, gif = tmp_path / "results.json", tmp_path / "ep.gif"
+    rc = main(["closed-loop", "--scenario", "merge", "--policy", "idm", "--episodes", "2", "--seed", "3",
+               "--out", str(out), "--video", str(gif), "--max-steps", "12"])  # fmt: skip
+    assert rc == 0
+    res = json.loads(out.read_text())
+    row = res["summary"]["merge/idm"]
+    assert row["collision"]["n"] == 2 and row["steps"]["mean"] == 12.0
+    assert len(res["episodes"]) == 2
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == 13
+
+
+def test_cli_rejects_unknown_scenario_and_policy(tmp_path, capsys):
+    assert main(["closed-loop", "--scenario", "roundabout", "--policy", "idm", "--episodes", "1",
+                 "--out", str(tmp_path / "r.json")]) == 2  # fmt: skip
+    assert "roundabout" in capsys.readouterr().err
+    assert main(["closed-loop", "--scenario", "merge", "--policy", "mpc", "--episodes", "1",
+                 "--out", str(tmp_path / "r.json")]) == 2  # fmt: skip
+    assert main(["closed-loop", "--scenario", "merge", "--policy", "idm", "--episodes", "1",
+                 "--out", str(tmp_path / "r.json"), "--video", "x.avi"]) == 2  # fmt: skip

@@ -1,0 +1,190 @@
+"""Registered closed-loop envs: gymnasium's checker, seeding, spaces, collisions info, actions."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from ipcc_sim.envs import ENV_IDS, register_envs
+from ipcc_sim.envs.base import REWARD_TERMS, InvalidActionError, RewardWeights
+from ipcc_sim.envs.ego import EgoVehicle
+from tests.envs.conftest import ALL_IDS, action_sequence
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_check_env_passes_for_every_registered_id(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # physical-unit Box action: gymnasium recommends [-1, 1]
+        check_env(env.unwrapped)
+    env.close()
+
+
+def test_register_envs_is_idempotent_and_uses_module_class_strings():
+    assert register_envs() == register_envs() == list(ENV_IDS)
+    for env_id, entry in ENV_IDS.items():
+        assert gym.registry[env_id].entry_point == entry
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_same_seed_same_rollout_bytes(env_id):
+    def rollout():
+        env = gym.make(env_id)
+        obs, _ = env.reset(seed=123)
+        chunks = [b"".join(v.tobytes() for v in obs.values())]
+        for a in action_sequence(env, 40, seed=5):
+            obs, r, term, trunc, info = env.step(a)
+            chunks.append(b"".join(v.tobytes() for v in obs.values()) + np.float64(r).tobytes())
+            chunks.append(repr(sorted(info["collisions"].items())).encode())
+            if term or trunc:
+                obs, _ = env.reset()
+        return b"".join(chunks)
+
+    assert rollout() == rollout()
+
+
+def test_different_seeds_give_different_scenes():
+    env = gym.make("ipcc_sim/Follow-v0")
+    a, _ = env.reset(seed=1)
+    b, _ = env.reset(seed=2)
+    assert not np.array_equal(a["neighbours"], b["neighbours"])
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_observation_is_finite_in_bounds_and_float32(env_id):
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=0)
+    for key, space in env.observation_space.spaces.items():
+        assert space.contains(obs[key]), key
+        if key != "neighbour_mask":
+            assert (
+                obs[key].dtype == np.float32
+                and np.all(np.isfinite(space.low))
+                and np.all(np.isfinite(space.high))
+            )
+    n = int(obs["neighbour_mask"].sum())
+    assert n >= 1
+    assert np.isclose(obs["pred_probs"].sum(), 1.0)
+    # Constant velocity: the 3 s mean of neighbour 0 is its position + 3 s x its velocity.
+    nb = obs["neighbours"][0]
+    np.testing.assert_allclose(obs["pred_means"][0, 0, -1], nb[:2] + 3.0 * nb[4:6], atol=1e-3)
+    # Empty slots: zero means, identity covariance.
+    if n < obs["neighbour_mask"].shape[0]:
+        assert np.all(obs["pred_means"][:, n:] == 0)
+        assert obs["pred_cov"][0, 0, 2 * n, 2 * n] == 1.0
+
+
+def test_info_has_collision_state_of_every_vehicle_on_the_road():
+    env = gym.make("ipcc_sim/Follow-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step({"acceleration": np.array([0.0], np.float32), "lane": 0})
+    ids = {v.track_id for v in env.unwrapped.road.vehicles}
+    assert set(info["collisions"]) == ids
+    assert info["ego_track_id"] in ids
+    assert set(info["rewards"]) == set(REWARD_TERMS)
+
+
+def test_accelerating_into_traffic_crashes_and_reports_the_pair():
+    env = gym.make("ipcc_sim/Follow-v0")
+    env.reset(seed=0)
+    full = {"acceleration": np.array([3.0], np.float32), "lane": 0}
+    for _ in range(250):
+        _, reward, term, trunc, info = env.step(full)
+        if term or trunc:
+            break
+    assert term and info["ego_crashed"]
+    ego = info["ego_track_id"]
+    assert info["collisions"][ego]
+    partners = [t for t, c in info["collisions"].items() if c and t != ego]
+    assert partners
+    assert info["rewards"]["collision"] == -1.0 and reward < 0
+
+
+def test_ego_keeps_its_lane_and_follows_the_route():
+    env = gym.make("ipcc_sim/Intersection-v0")
+    env.reset(seed=3)
+    ego = env.unwrapped.ego
+    assert isinstance(ego, EgoVehicle)
+    route = {r[:2] for r in ego.route}  # highway-env pops the route as the ego advances
+    roads = set()
+    for _ in range(120):
+        _, _, term, trunc, info = env.step({"acceleration": np.array([0.0], np.float32), "lane": 0})
+        roads.add(ego.lane_index[:2])
+        lat = ego.lane.local_coordinates(ego.position)[1]
+        assert abs(lat) < 1.0  # lane following keeps it near the centre line
+        if term or trunc:
+            break
+    assert roads <= route and len(roads) >= 2
+
+
+def test_lane_change_moves_ego_to_adjacent_lane():
+    env = gym.make("ipcc_sim/Follow-v0")
+    env.reset(seed=4)
+    ego = env.unwrapped.ego
+    start = ego.lane_index[2]
+    _, _, _, _, info = env.step({"acceleration": np.array([0.0], np.float32), "lane": 1})
+    assert info["lane_change_accepted"]
+    for _ in range(30):
+        env.step({"acceleration": np.array([0.0], np.float32), "lane": 0})
+    assert ego.lane_index[2] == start - 1
+
+
+def test_ego_never_reverses_under_full_braking():
+    env = gym.make("ipcc_sim/Merge-v0")
+    env.reset(seed=0)
+    for _ in range(60):
+        env.step({"acceleration": np.array([-6.0], np.float32), "lane": 0})
+        assert env.unwrapped.ego.speed >= -1e-9
+
+
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (np.array([0.0, 0.0]), "expected a dict"),
+        ({"acceleration": np.array([0.0])}, "expected keys"),
+        ({"acceleration": np.array([7.0]), "lane": 0}, "outside"),
+        ({"acceleration": np.array([np.nan]), "lane": 0}, "finite"),
+        ({"acceleration": np.array([0.0, 1.0]), "lane": 0}, "one finite number"),
+        ({"acceleration": "fast", "lane": 0}, "not a number"),
+        ({"acceleration": np.array([0.0]), "lane": 3}, "0 \\(keep\\)"),
+        ({"acceleration": np.array([0.0]), "lane": 1.0}, "0 \\(keep\\)"),
+        ({"acceleration": np.array([0.0]), "lane": True}, "0 \\(keep\\)"),
+    ],
+)
+def test_invalid_actions_are_rejected_with_a_clear_error(action, match):
+    env = gym.make("ipcc_sim/Merge-v0").unwrapped
+    env.reset(seed=0)
+    before = env.ego.position.copy()
+    with pytest.raises(InvalidActionError, match=match):
+        env.step(action)
+    assert np.array_equal(env.ego.position, before)  # nothing was simulated
+    with pytest.raises(ValueError):  # also a ValueError, as gymnasium code expects
+        env.step(action)
+
+
+def test_unknown_config_keys_are_rejected():
+    from ipcc_sim.errors import UserError
+
+    with pytest.raises(UserError, match="unknown key"):
+        gym.make("ipcc_sim/Merge-v0", config={"max_neighbors": 3})
+    with pytest.raises(UserError, match="unknown key"):
+        gym.make("ipcc_sim/Merge-v0", scenario={"main_lane": 3})
+
+
+def test_reward_terms_are_the_config_fields():
+    import dataclasses
+
+    assert tuple(f.name for f in dataclasses.fields(RewardWeights)) == REWARD_TERMS
+
+
+def test_render_draws_predictions():
+    env = gym.make("ipcc_sim/Follow-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (360, 640, 3) and img.dtype == np.uint8
+    orange = (img[..., 0] > 200) & (img[..., 1] > 100) & (img[..., 1] < 160) & (img[..., 2] < 60)
+    assert orange.sum() > 50  # the predicted paths and ellipses
+    env.unwrapped.last_prediction = None
+    assert ((img != env.render()).any(-1)).sum() > 0

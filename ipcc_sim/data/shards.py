@@ -80,6 +80,7 @@ from ipcc_sim.errors import DataError, UserError
 SPLITS: dict[str, float] = {"train": 0.8, "val": 0.1, "test": 0.1}
 
 METADATA = "metadata.json"
+LOCK = ".writer.lock"
 IDENTITY = "dataset.json"
 MANIFESTS = "manifests"
 FORMAT = "ipcc-sim dataset"
@@ -284,6 +285,7 @@ class DatasetWriter:
             "base_seed": self.base_seed,
         }
         self._claim_dir()
+        self._lock()
         self._clean_stale_temps()
 
     # ----------------------------------------------------------- directory
@@ -320,6 +322,40 @@ class DatasetWriter:
             write_json_atomic(d / IDENTITY, self.identity)
         for sub in (*TABLES, MANIFESTS):
             (d / sub).mkdir(exist_ok=True)
+
+    def _lock(self) -> None:
+        """Hold an exclusive lock on the directory for this writer's lifetime.
+
+        Two generators writing one dataset would race on ``metadata.json``; the second is refused.
+        The OS drops the lock when the process dies, so a killed run can always be resumed.
+        """
+        import fcntl
+
+        path = self.out_dir / LOCK
+        self._lock_file = open(path, "a+")  # noqa: SIM115 - held open on purpose
+        try:
+            fcntl.flock(self._lock_file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock_file.seek(0)
+            holder = self._lock_file.read().strip() or "another process"
+            self._lock_file.close()
+            raise UserError(
+                f"{self.out_dir}: another writer (pid {holder}) is generating into this dataset; "
+                "wait for it to finish or stop it, then rerun to resume"
+            ) from None
+        self._lock_file.seek(0)
+        self._lock_file.truncate()
+        self._lock_file.write(str(os.getpid()))
+        self._lock_file.flush()
+
+    def close(self) -> None:
+        """Release the directory lock (also released when the writer is garbage-collected)."""
+        f = getattr(self, "_lock_file", None)
+        if f is not None and not f.closed:
+            f.close()
+
+    def __del__(self) -> None:
+        self.close()
 
     def _clean_stale_temps(self) -> None:
         """Remove temporary files left by writers that died mid-write."""
@@ -451,7 +487,10 @@ class DatasetWriter:
             "tables": {n: {f.name: str(f.type) for f in SCHEMAS[n]} for n in TABLES},
             "shards": manifests,
         }
-        return write_json_atomic(self.out_dir / METADATA, meta)
+        path = write_json_atomic(self.out_dir / METADATA, meta)
+        (self.out_dir / LOCK).unlink(missing_ok=True)  # finished: leave no trace of the writer
+        self.close()
+        return path
 
 
 def _diagnose(data: bytes, entry: dict) -> str:

@@ -290,6 +290,7 @@ def test_writer_resumes_skips_complete_shards_and_matches_uninterrupted_run(tmp_
     w.write_shard(0, _shard_scenes(fx, 0))
     with pytest.raises(UserError, match=r"cannot finalize, shard\(s\) \[1, 2\] missing"):
         w.finalize()
+    w.close()  # the writer dies (the OS would release its lock)
     # a killed writer left a half-written temp file and a shard without manifest
     stale = out / "tracks" / ".shard-00001.parquet.tmp-999999999"
     stale.write_bytes(b"PAR1 half written")

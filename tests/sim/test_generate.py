@@ -153,3 +153,15 @@ def test_ray_backend_matches_local(clean_run, tmp_path):
         progress=False,
     )
     assert tree_digest(out) == tree_digest(clean_run)
+
+
+def test_second_writer_on_the_same_dataset_is_refused(tmp_path):
+    from ipcc_sim.data import DatasetWriter
+    from ipcc_sim.errors import UserError
+
+    kwargs = dict(config={"a": 1}, family="merge", num_scenes=2, scenes_per_shard=1, base_seed=0)
+    first = DatasetWriter(tmp_path / "ds", **kwargs)
+    with pytest.raises(UserError, match="another writer"):
+        DatasetWriter(tmp_path / "ds", **kwargs)
+    first.close()
+    DatasetWriter(tmp_path / "ds", **kwargs).close()  # released: a resume may open it again

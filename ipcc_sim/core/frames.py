@@ -70,7 +70,7 @@ def _expand(frame_arr: np.ndarray, extra: int) -> np.ndarray:
 
 def points_to_frame(points: np.ndarray, frame: SceneFrame) -> np.ndarray:
     """World points (..., K…, 2) → frame; frame dims must be the leading dims of ``points``."""
-    extra = points.ndim - 1 - frame.origin.ndim
+    extra = points.ndim - frame.origin.ndim
     r = frame.rotation.reshape(frame.rotation.shape[:-2] + (1,) * extra + (2, 2))
     o = frame.origin.reshape(frame.origin.shape[:-1] + (1,) * extra + (2,))
     return np.einsum("...ji,...j->...i", r, points - o)  # Rᵀ (p − o)
@@ -78,7 +78,7 @@ def points_to_frame(points: np.ndarray, frame: SceneFrame) -> np.ndarray:
 
 def points_to_world(points: np.ndarray, frame: SceneFrame) -> np.ndarray:
     """Inverse of points_to_frame: R p + o."""
-    extra = points.ndim - 1 - frame.origin.ndim
+    extra = points.ndim - frame.origin.ndim
     r = frame.rotation.reshape(frame.rotation.shape[:-2] + (1,) * extra + (2, 2))
     o = frame.origin.reshape(frame.origin.shape[:-1] + (1,) * extra + (2,))
     return np.einsum("...ij,...j->...i", r, points) + o
@@ -86,14 +86,14 @@ def points_to_world(points: np.ndarray, frame: SceneFrame) -> np.ndarray:
 
 def vectors_to_frame(vectors: np.ndarray, frame: SceneFrame) -> np.ndarray:
     """World vectors (velocities, displacements) → frame: Rᵀ v (no translation)."""
-    extra = vectors.ndim - 1 - frame.origin.ndim
+    extra = vectors.ndim - frame.origin.ndim
     r = frame.rotation.reshape(frame.rotation.shape[:-2] + (1,) * extra + (2, 2))
     return np.einsum("...ji,...j->...i", r, vectors)
 
 
 def vectors_to_world(vectors: np.ndarray, frame: SceneFrame) -> np.ndarray:
     """Inverse of vectors_to_frame: R v."""
-    extra = vectors.ndim - 1 - frame.origin.ndim
+    extra = vectors.ndim - frame.origin.ndim
     r = frame.rotation.reshape(frame.rotation.shape[:-2] + (1,) * extra + (2, 2))
     return np.einsum("...ij,...j->...i", r, vectors)
 
@@ -128,6 +128,8 @@ def _rotate_joint(cov: np.ndarray, frame: SceneFrame, inverse: bool) -> np.ndarr
     r = frame.rotation.reshape(frame.rotation.shape[:-2] + (1,) * extra + (2, 2))
     if inverse:
         r = np.swapaxes(r, -1, -2)
+    if cov.dtype == np.float32:  # keep large float32 stacks float32 (2A×2A per scene, mode, step)
+        r = r.astype(np.float32)
     # (..., 2A, 2A) -> (..., A, 2, A, 2): rotate both block indices
     c = cov.reshape(cov.shape[:-2] + (A, 2, A, 2))
     out = np.einsum("...ab,...ibjd,...cd->...iajc", r, c, r)

@@ -1,0 +1,117 @@
+"""The model configuration: one frozen dataclass; unknown keys are rejected."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from ipcc_sim.errors import UserError
+
+BACKBONES = ("autobots", "simple")
+HEADS = ("marginal", "ipcc", "ipcc_mlp", "ipcc_pd", "ipcc_lon", "cum")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Backbone + head hyper-parameters.
+
+    Attributes:
+        backbone: one of BACKBONES.
+        head: one of HEADS.
+        history_steps, future_steps: H, F of the data protocol.
+        d_model: token width d (also the latent L ∈ R^d).
+        num_heads: attention heads.
+        ff_dim: feed-forward width of attention blocks.
+        encoder_blocks, decoder_blocks: (temporal + social) pairs in encoder/decoder.
+        dropout: dropout rate on the residual branches of attention blocks (attention and FF
+            outputs), not on attention probabilities (see layers.MultiHeadAttention).
+        num_modes: M.
+        use_lanes: encode lane polylines and let decoder tokens attend to them.
+        cv_residual: predict means as a residual on the constant-velocity prior.
+        sigma_floor: minimum σ [m]; sigma = softplus(raw) + floor.
+        rho_scale: ρxy = rho_scale · tanh(raw).
+        reg: Tikhonov Δ_reg added to every joint covariance diagonal [m²].
+        stationary_threshold: mean increment below which the yaw falls back to the observed
+            t=0 heading [m].
+        rel_dim: width r of L_rel in the IPCC heads (and of the CUM head's pair projections);
+            the paper uses r = d.
+        pd_eps: ε in (1 − ε)P + εI for the PD-by-construction heads.
+    """
+
+    backbone: str = "autobots"
+    head: str = "ipcc"
+    history_steps: int = 10
+    future_steps: int = 30
+    d_model: int = 64
+    num_heads: int = 4
+    ff_dim: int = 128
+    encoder_blocks: int = 1
+    decoder_blocks: int = 1
+    dropout: float = 0.0
+    num_modes: int = 6
+    use_lanes: bool = True
+    cv_residual: bool = True
+    sigma_floor: float = 0.01  # [m]
+    rho_scale: float = 0.9
+    reg: float = 1e-4  # [m²]
+    stationary_threshold: float = 0.5  # [m]
+    rel_dim: int = 64
+    pd_eps: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise UserError(f"model.backbone must be one of {BACKBONES}, got {self.backbone!r}")
+        if self.head not in HEADS:
+            raise UserError(f"model.head must be one of {HEADS}, got {self.head!r}")
+        if self.d_model % self.num_heads:
+            raise UserError(f"model.d_model {self.d_model} must be divisible by num_heads {self.num_heads}")
+        for name in (
+            "history_steps",
+            "future_steps",
+            "d_model",
+            "num_heads",
+            "num_modes",
+            "ff_dim",
+            "rel_dim",
+        ):
+            if getattr(self, name) < 1:
+                raise UserError(f"model.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.dropout < 1:
+            raise UserError(f"model.dropout must be in [0, 1), got {self.dropout}")
+        if not 0 < self.rho_scale < 1:
+            raise UserError(f"model.rho_scale must be in (0, 1), got {self.rho_scale}")
+        if not 0 < self.pd_eps <= 1:
+            raise UserError(f"model.pd_eps must be in (0, 1], got {self.pd_eps}")
+        if self.sigma_floor <= 0 or self.reg < 0:
+            raise UserError("model.sigma_floor must be > 0 and model.reg >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        return from_dict(cls, d, "model")
+
+
+def from_dict(cls: type, d: dict[str, Any], where: str) -> Any:
+    """Build a (nested) frozen dataclass from a dict, rejecting unknown keys by name."""
+    if not isinstance(d, dict):
+        raise UserError(f"{where}: expected a mapping, got {type(d).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(known))
+    if unknown:
+        raise UserError(f"{where}: unknown config key(s) {unknown}; known: {sorted(known)}")
+    kwargs = {}
+    for k, v in d.items():
+        sub = _dataclass_type(known[k].type)
+        kwargs[k] = from_dict(sub, v, f"{where}.{k}") if sub is not None and isinstance(v, dict) else v
+    return cls(**kwargs)
+
+
+def _dataclass_type(t: object) -> type | None:
+    import ipcc_sim.models.config as mod
+
+    if isinstance(t, str):
+        t = getattr(mod, t, None)
+    return t if dataclasses.is_dataclass(t) else None

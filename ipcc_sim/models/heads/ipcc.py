@@ -1,0 +1,139 @@
+"""IPCC heads: relevance-aware latents → P_Δ (cosine) → joint covariance.
+
+- ``ipcc`` (paper-faithful, IPCC-TP §3.3–3.4): off-diagonal block (i, j) is
+  ``ρ_ij (s_i∘σ_i)(s_j∘σ_j)ᵀ``, s_i = (sgn cos θ_i, sgn sin θ_i); + Δ_reg·I. Can be non-PD:
+  the loss counts and repairs those (``gaussian.safe_cholesky``) and logs their share.
+- ``ipcc_mlp``: the same with the paper's MLP-block ablation instead of attention over agents.
+- ``ipcc_pd`` (ours, PD by construction): Σ = F (P̃ ⊗ I₂) Fᵀ + Δ_reg·I, F = blockdiag(chol(Σ_ii)·D_i),
+  D_i = diag(s_i) with sgn(0) := +1, P̃ = (1−ε)P_Δ + εI. D_i only flips factor columns, so the
+  diagonal blocks are the marginals exactly; P_Δ is a Gram matrix of unit vectors (PSD, unit
+  diagonal) so P̃ ⪰ εI and Σ ≻ 0 for any input. Off-diagonal blocks are
+  ``ρ̃_ij chol(Σ_ii) D_i D_j chol(Σ_jj)ᵀ`` — the paper's sign pattern on the whitened axes.
+- ``ipcc_lon`` (ours, PD by construction, closer to the paper's 1-D increments): each marginal
+  is factored in its heading frame, F_i = R(θ_i)·chol(R(θ_i)ᵀ Σ_ii R(θ_i)); the longitudinal
+  whitened coordinates are correlated by P̃, the lateral ones are independent.
+
+P_Δ[i, j] = cos(L_rel_i, L_rel_j), P_Δ[i, i] = 1; padded agents get P rows/cols of 0 (1 on
+the diagonal), so they never enter P_Δ or Σ.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ipcc_sim.gaussian import (
+    bivariate_tril,
+    ipcc_joint_cov,
+    mask_pairs,
+    mix_with_identity,
+    structured_joint_cov,
+)
+from ipcc_sim.models.backbones.base import BackboneOutput
+from ipcc_sim.models.config import ModelConfig
+from ipcc_sim.models.heads.base import JointHead, heading_signs
+from ipcc_sim.models.layers import MultiHeadAttention, mlp
+
+
+class RelevanceBlock(nn.Module):
+    """L (B, M, A, F, d) → P_Δ (B, M, F, A, A): attention block (or MLP block) + cosine similarity.
+
+    Attention block (IPCC-TP §4, "a self-attention layer followed by a 2-layer MLP"): per
+    (b, m, t), z = L + SA(LN L) over the valid agents, then L_rel = MLP₂(z) ∈ R^r (r =
+    ``rel_dim``, the paper's d when rel_dim = d_model). The MLP-block ablation drops the
+    self-attention (no exchange between agents before the cosine).
+    """
+
+    def __init__(self, cfg: ModelConfig, use_attention: bool) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.use_attention = use_attention
+        if use_attention:
+            self.norm = nn.LayerNorm(d)
+            self.attn = MultiHeadAttention(d, cfg.num_heads)
+        self.mlp = mlp(d, cfg.ff_dim, cfg.rel_dim)
+
+    def forward(self, latent: torch.Tensor, agent_valid: torch.Tensor) -> torch.Tensor:
+        B, M, A, Fs, d = latent.shape
+        z = latent.permute(0, 1, 3, 2, 4).reshape(B * M * Fs, A, d)  # (B, M, A, F, d) -> (B*M*F, A, d)
+        if self.use_attention:
+            kv = agent_valid[:, None, None, :].expand(B, M, Fs, A).reshape(B * M * Fs, A)
+            q = self.norm(z)
+            z = z + self.attn(q, q, kv)
+        rel = F.normalize(self.mlp(z), dim=-1, eps=1e-6)  # (B*M*F, A, r)
+        p = rel @ rel.transpose(-1, -2)  # (B*M*F, A, A), cosine similarities
+        p = p.clamp(-1.0, 1.0).view(B, M, Fs, A, A)
+        assert p.shape == (B, M, Fs, A, A)
+        return mask_pairs(p, agent_valid[:, None, None, :].expand(B, M, Fs, A))
+
+
+def _marginals_t(out: BackboneOutput) -> tuple[torch.Tensor, torch.Tensor]:
+    scale = out.scale.transpose(2, 3)  # (B, M, A, F, 2) -> (B, M, F, A, 2)
+    corr = out.corr.transpose(2, 3)  # (B, M, A, F) -> (B, M, F, A)
+    return scale, corr
+
+
+class IPCCHead(JointHead):
+    """Paper-faithful IPCC-TP head (``ipcc``; ``use_attention=False`` gives ``ipcc_mlp``)."""
+
+    def __init__(self, cfg: ModelConfig, use_attention: bool = True) -> None:
+        super().__init__(cfg)
+        self.relevance = RelevanceBlock(cfg, use_attention)
+
+    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p = self.relevance(out.latent, out.agent_valid)  # (B, M, F, A, A)
+        scale, corr = _marginals_t(out)
+        signs = heading_signs(yaw.transpose(2, 3))  # (B, M, A, F) -> (B, M, F, A, 2)
+        return ipcc_joint_cov(scale, corr, p, signs, self.cfg.reg), p
+
+
+class IPCCPDHead(JointHead):
+    """``ipcc_pd``: Σ = F (P̃ ⊗ I₂) Fᵀ + Δ_reg·I with F = blockdiag(chol(Σ_ii) diag(s_i))."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.relevance = RelevanceBlock(cfg, use_attention=True)
+
+    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p = self.relevance(out.latent, out.agent_valid)
+        p_mix = mix_with_identity(p, self.cfg.pd_eps)
+        scale, corr = _marginals_t(out)
+        signs = heading_signs(yaw.transpose(2, 3), zero_is_positive=True)  # (B, M, F, A, 2)
+        factors = bivariate_tril(scale, corr) * signs[..., None, :]  # column k scaled by s_k
+        cov = structured_joint_cov(factors, p_mix)
+        eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+        return cov + self.cfg.reg * eye, p_mix
+
+
+class IPCCLonHead(JointHead):
+    """``ipcc_lon``: heading-frame factors; only longitudinal increments correlated by P̃."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.relevance = RelevanceBlock(cfg, use_attention=True)
+
+    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p = self.relevance(out.latent, out.agent_valid)
+        p_mix = mix_with_identity(p, self.cfg.pd_eps)
+        scale, corr = _marginals_t(out)
+        th = yaw.transpose(2, 3)  # (B, M, A, F) -> (B, M, F, A)
+        c, s = torch.cos(th), torch.sin(th)
+        rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, M, F, A, 2, 2)
+        marg = bivariate_tril(scale, corr)
+        marg = marg @ marg.transpose(-1, -2)  # Σ_ii
+        local = rot.transpose(-1, -2) @ marg @ rot  # heading-frame marginal
+        factors = rot @ _chol2(local)
+        eye_a = torch.eye(p.shape[-1], dtype=p.dtype, device=p.device).expand_as(p)
+        cov = structured_joint_cov(factors, p_mix, eye_a)
+        eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+        return cov + self.cfg.reg * eye, p_mix
+
+
+def _chol2(s: torch.Tensor) -> torch.Tensor:
+    """Closed-form Cholesky of (..., 2, 2) SPD matrices."""
+    a = s[..., 0, 0].clamp_min(1e-12).sqrt()
+    b = s[..., 1, 0] / a
+    c = (s[..., 1, 1] - b * b).clamp_min(1e-12).sqrt()
+    z = torch.zeros_like(a)
+    return torch.stack([torch.stack([a, z], -1), torch.stack([b, c], -1)], -2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,25 +66,36 @@ def step_road(family, road, cfg, rng: np.random.Generator, step: int, keep=None)
     road.vehicles = [v for v in road.vehicles if v is keep or not family.is_finished(v)]
 
 
-def _simulate_once(family, cfg, seed: int, scenario_id: str) -> Scene | None:
+def recorded_steps(family, cfg, seed: int) -> Iterator[tuple[int, object, np.random.Generator, int]]:
+    """The one simulation path of a scene: build and populate the seeded road, warm up, then
+    yield ``(t, road, rng, sim_step)`` at every recorded step t = 0 … T-1.
+
+    ``simulate_scene`` records at each yield; Monte Carlo replays (``ipcc_sim.analysis``) stop at
+    t=0 and branch from there. Both see exactly the same road and generator state.
+    """
     rng = np.random.default_rng(seed)
     road = family.make_road(cfg, rng)
     family.populate(road, cfg, rng)
-    proto = cfg.protocol_spec
-    T, k = proto.num_steps, cfg.steps_per_record
+    T, k = cfg.protocol_spec.num_steps, cfg.steps_per_record
     warmup = int(round(rng.uniform(*cfg.warmup) * cfg.sim_frequency))
     step = 0
     for _ in range(warmup):
         step_road(family, road, cfg, rng, step)
         step += 1
-    tracks: dict[int, _Track] = {}
-    yields = np.zeros((0, 3), dtype=np.int64)  # rows (t, yielder_track, holder_track)
-    yield_rows: list[tuple[int, int, int]] = []
     for t in range(T):
         if t > 0:
             for _ in range(k):
                 step_road(family, road, cfg, rng, step)
                 step += 1
+        yield t, road, rng, step
+
+
+def _simulate_once(family, cfg, seed: int, scenario_id: str) -> Scene | None:
+    T = cfg.protocol_spec.num_steps
+    tracks: dict[int, _Track] = {}
+    yields = np.zeros((0, 3), dtype=np.int64)  # rows (t, yielder_track, holder_track)
+    yield_rows: list[tuple[int, int, int]] = []
+    for t, road, _, _ in recorded_steps(family, cfg, seed):
         _record_step(road, tracks, t, T)
         for yielder, holder in road.yield_pairs:
             tr = tracks.get(yielder)

@@ -106,6 +106,24 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return ck
 
 
+def export_weights(checkpoint: str | Path, out: str | Path, *, card: dict[str, Any] | None = None) -> Path:
+    """Write an inference-only copy of a checkpoint: config, weights, epoch, dataset id, card.
+
+    Drops the optimizer and scheduler state (2/3 of a training checkpoint), so the file is
+    small enough to bundle; it loads with :func:`load_checkpoint` like any checkpoint but cannot
+    be resumed. ``card`` (a dataset/model card: data, seeds, commands, metrics) is stored as is.
+    """
+    ck = load_checkpoint(checkpoint)
+    keep = ("format", "config", "model", "epoch", "best_val", "best_epoch", "skipped_batches", "dataset_id")
+    payload = {k: ck[k] for k in keep if k in ck}
+    payload["model"] = {k: v.clone() for k, v in ck["model"].items()}  # no shared storage with dropped state
+    payload["card"] = dict(card or {})
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, payload)
+    return out
+
+
 def model_from_checkpoint(ck: dict[str, Any]) -> tuple[Predictor, TrainConfig]:
     """Rebuild the model (eval mode) and config stored in a checkpoint."""
     cfg = TrainConfig.from_dict(ck["config"])

@@ -178,3 +178,18 @@ def test_loss_counts_non_pd_paper_faithful_covariances(scenes_factory):
     assert torch.isfinite(lo.total)
     assert lo.num_cov > 0 and lo.num_not_pd > 0
     assert 0 < lo.not_pd_share <= 1
+
+
+def test_exported_weights_are_smaller_and_predict_exactly_like_the_checkpoint(tmp_path, scenes_factory):
+    from ipcc_sim.train.trainer import export_weights
+
+    scenes = scenes_factory(6)
+    train(_cfg(1), scenes[:4], scenes[4:], tmp_path / "run", dataset_id="synthetic")
+    src = tmp_path / "run" / "best.pt"
+    out = export_weights(src, tmp_path / "w" / "m.pt", card={"data": "synthetic"})
+    assert out.stat().st_size < 0.6 * src.stat().st_size  # optimizer state dropped
+    a, _ = model_from_checkpoint(load_checkpoint(src))
+    b, _ = model_from_checkpoint(load_checkpoint(out))
+    assert load_checkpoint(out)["card"] == {"data": "synthetic"}
+    for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert ka == kb and torch.equal(va, vb)

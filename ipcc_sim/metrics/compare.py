@@ -1,0 +1,86 @@
+"""Paired comparison of predictors on the same scenes: per-scene metrics, bootstrap CIs of the difference."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from ipcc_sim.core.prediction import JointPrediction
+from ipcc_sim.errors import UserError
+from ipcc_sim.metrics.registry import get_metric
+
+
+def paired_bootstrap(
+    base: np.ndarray, other: np.ndarray, *, resamples: int = 2000, seed: int = 0, level: float = 0.95
+) -> dict[str, float]:
+    """Difference mean(other) − mean(base), absolute and relative, with paired scene-bootstrap CIs.
+
+    Args:
+        base, other: (S,) per-scene values of the same scenes (NaN = scene not scored by either).
+        resamples: bootstrap resamples of the scenes (with replacement, the same for both).
+        seed: bootstrap seed.
+        level: two-sided percentile interval.
+
+    Returns:
+        ``base``, ``other`` (means), ``diff`` with ``diff_lo``/``diff_hi``, ``rel_diff`` (relative
+        to ``base``; meaningless for a metric that can be negative, e.g. NLL) with
+        ``rel_lo``/``rel_hi``, and ``n`` (scenes scored by both).
+    """
+    base, other = np.asarray(base, float), np.asarray(other, float)
+    if base.shape != other.shape or base.ndim != 1:
+        raise UserError(f"paired_bootstrap: expected two (S,) arrays, got {base.shape} and {other.shape}")
+    keep = np.isfinite(base) & np.isfinite(other)
+    b, o = base[keep], other[keep]
+    n = int(keep.sum())
+    if n == 0:
+        keys = ("base", "other", "diff", "diff_lo", "diff_hi", "rel_diff", "rel_lo", "rel_hi")
+        return {**dict.fromkeys(keys, float("nan")), "n": 0}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(resamples, n))  # (R, n) scene indices
+    diff = o[idx].mean(1) - b[idx].mean(1)
+    rel = diff / b[idx].mean(1)
+    alpha = (1 - level) / 2
+    return {
+        "base": float(b.mean()),
+        "other": float(o.mean()),
+        "diff": float(o.mean() - b.mean()),
+        "diff_lo": float(np.quantile(diff, alpha)),
+        "diff_hi": float(np.quantile(diff, 1 - alpha)),
+        "rel_diff": float((o.mean() - b.mean()) / b.mean()),
+        "rel_lo": float(np.quantile(rel, alpha)),
+        "rel_hi": float(np.quantile(rel, 1 - alpha)),
+        "n": n,
+    }
+
+
+def compare_predictions(
+    preds: Mapping[str, JointPrediction],
+    baseline: str,
+    metrics: tuple[str, ...] = ("min_joint_ade", "min_joint_fde", "scene_nll"),
+    *,
+    resamples: int = 2000,
+    seed: int = 0,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Every predictor against ``baseline`` on the same scenes, per metric (paired bootstrap).
+
+    Returns ``{name: {metric: paired_bootstrap(...)}}`` for every name other than the baseline.
+    Scenes are matched by ``scenario_id``; predictions over different scenes are refused.
+    """
+    if baseline not in preds:
+        raise UserError(f"baseline {baseline!r} is not among the predictions {sorted(preds)}")
+    ref = preds[baseline]
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    base_vals = {m: get_metric(m)(ref) for m in metrics}
+    for name, pred in preds.items():
+        if name == baseline:
+            continue
+        if not np.array_equal(pred.scenario_id, ref.scenario_id):
+            raise UserError(f"{name}: predictions cover other scenes than {baseline!r} (scenario_id differs)")
+        out[name] = {}
+        for m in metrics:
+            rb, ro = base_vals[m], get_metric(m)(pred)
+            b = np.where(rb.valid, rb.values, np.nan)
+            o = np.where(ro.valid, ro.values, np.nan)
+            out[name][m] = paired_bootstrap(b, o, resamples=resamples, seed=seed)
+    return out

@@ -113,28 +113,42 @@ def run_demo(
 
 def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> dict:
     from ipcc_sim.data import read_scenes
+    from ipcc_sim.data.predictions import load_predictions
     from ipcc_sim.evaluate import evaluate_checkpoint
+    from ipcc_sim.metrics.compare import compare_predictions
+    from ipcc_sim.train.trainer import load_checkpoint
 
-    print(f"[3/3] evaluating the bundled checkpoints ({', '.join(checkpoints)}) on every scene")
-    rows = {}
+    heads = {role: load_checkpoint(ck)["config"]["model"]["head"] for role, ck in checkpoints.items()}
+    print(f"[3/3] evaluating the bundled checkpoints ({', '.join(heads.values())}) on every scene")
     cols = ("minJointADE", "minJointFDE", "sceneNLL", "box coll.")
     print(f"{'family':<13} {'head':<9} " + " ".join(f"{c:>11}" for c in cols))
+    rows: dict = {}
     for family in families:
         scenes = read_scenes(out / "data" / family)
-        for head, ck in checkpoints.items():
-            report = evaluate_checkpoint(
-                ck,
-                scenes,
-                out / "metrics" / f"{head}_{family}.json",
-                predictions_path=out / "predictions" / f"{head}_{family}.npz",
+        preds = {}
+        for role, ck in checkpoints.items():
+            npz = out / "predictions" / f"{role}_{family}.npz"
+            m = evaluate_checkpoint(
+                ck, scenes, out / "metrics" / f"{role}_{family}.json", predictions_path=npz,
                 dataset_id=f"demo/{family}",
             )
-            m = report["metrics"]
-            coll = (report.get("collisions") or {}).get("box", {}).get("top1_rate", float("nan"))
-            rows[f"{family}/{head}"] = {k: m[k] for k in ("min_joint_ade", "min_joint_fde", "scene_nll")}
-            rows[f"{family}/{head}"]["box_collision_top1"] = coll
+            coll = m["collisions"]["rates"]["box"]["top1"] if m.get("collisions") else float("nan")
+            rows[f"{family}/{heads[role]}"] = {
+                **{k: m[k] for k in ("min_joint_ade", "min_joint_fde", "scene_nll")},
+                "box_collision_top1": coll,
+            }
+            preds[heads[role]] = load_predictions(npz)
             print(
-                f"{family:<13} {head:<9} {m['min_joint_ade']:>11.3f} {m['min_joint_fde']:>11.3f} "
+                f"{family:<13} {heads[role]:<9} {m['min_joint_ade']:>11.3f} {m['min_joint_fde']:>11.3f} "
                 f"{m['scene_nll']:>11.2f} {coll:>11.3f}"
             )
+        if "marginal" in preds and len(preds) > 1:
+            for name, per_metric in compare_predictions(preds, "marginal").items():
+                r = per_metric["min_joint_fde"]
+                rows[f"{family}/{name}"]["min_joint_fde_vs_marginal"] = r
+                print(
+                    f"    {name} vs marginal, minJointFDE {100 * r['rel_diff']:+.1f} % "
+                    f"(95 % paired bootstrap CI [{100 * r['rel_lo']:+.1f}, {100 * r['rel_hi']:+.1f}], "
+                    f"{r['n']} scenes)"
+                )
     return rows

@@ -7,9 +7,9 @@ import json
 from ipcc_sim.cli import main
 
 
-def test_demo_generates_inspects_and_plots(tmp_path, capsys):
+def test_demo_generates_inspects_plots_and_evaluates_the_bundled_weights(tmp_path, capsys):
     out = tmp_path / "demo"
-    args = ["--scenes", "2", "--families", "merge", "--workers", "1", "--no-eval"]
+    args = ["--scenes", "2", "--families", "merge", "--workers", "1"]
     rc = main(["demo", "--out", str(out), *args])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -18,7 +18,13 @@ def test_demo_generates_inspects_and_plots(tmp_path, capsys):
     assert merge["counts"]["labels"]["follow"]["count"] > 0
     png = out / "plots" / merge["plot"].split("/")[-1]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "merge" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "merge" in printed and "vs marginal" in printed
+    ev = summary["evaluation"]
+    assert set(ev) == {"merge/marginal", "merge/ipcc_pd"}  # the bundled marginal and best IPCC model
+    for row in ev.values():
+        assert row["min_joint_fde"] > 0 and row["min_joint_ade"] > 0
+    assert (out / "predictions" / "ipcc_merge.npz").is_file()
 
 
 def test_demo_rejects_unknown_family(tmp_path, capsys):

@@ -29,19 +29,6 @@ from ipcc_sim.collision.workloads import dense_stress, lane_traffic
 TARGET_RATIO = 20.0  # [x] on the realistic (lane) workload
 
 
-def _flat(wl):
-    S, M, A, T, _ = wl.positions.shape
-    L = np.broadcast_to(wl.length[:, None], (S, M, A)).reshape(S * M, A)
-    W = np.broadcast_to(wl.width[:, None], (S, M, A)).reshape(S * M, A)
-    return (
-        wl.positions.reshape(S * M, A, T, 2),
-        wl.yaw.reshape(S * M, A, T),
-        L,
-        W,
-        wl.valid.reshape(S * M, A, T),
-    )
-
-
 def _best_of(repeats: int, fn):
     """(result, least wall time over ``repeats`` runs) [s]."""
     best, out = float("inf"), None
@@ -56,7 +43,7 @@ def bench(kind: str, n_agents: int, n_scenes: int, naive_scenes: int, seed: int,
     make = lane_traffic if kind == "lane" else dense_stress
     wl = make(np.random.default_rng([seed, n_agents, kind == "dense"]), n_scenes, n_agents)
     M = wl.positions.shape[1]
-    args = _flat(wl)
+    args = wl.worlds()
     fast, t_fast = _best_of(repeats, lambda: box_collisions(*args))
     cont, t_cont = _best_of(repeats, lambda: box_collisions(*args, continuous=True))
 

@@ -27,6 +27,23 @@ class Workload:
     width: np.ndarray
     valid: np.ndarray
 
+    def worlds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One world per (scene, mode), the box-checker's input layout.
+
+        Returns positions (S*M, A, T, 2), yaw (S*M, A, T), length and width (S*M, A), valid
+        (S*M, A, T): ``(S, M, …) -> (S*M, …)``, sizes repeated over the modes.
+        """
+        S, M, A, T, _ = self.positions.shape
+        length = np.broadcast_to(self.length[:, None], (S, M, A)).reshape(S * M, A)
+        width = np.broadcast_to(self.width[:, None], (S, M, A)).reshape(S * M, A)
+        return (
+            self.positions.reshape(S * M, A, T, 2),
+            self.yaw.reshape(S * M, A, T),
+            length,
+            width,
+            self.valid.reshape(S * M, A, T),
+        )
+
 
 def _sizes(rng: np.random.Generator, S: int, A: int) -> tuple[np.ndarray, np.ndarray]:
     truck = rng.random((S, A)) < 0.1

@@ -78,6 +78,32 @@ class EnvConfig:
             raise UserError("env config: neighbour_radius must be > 0")
 
 
+#: (low, high) of every observation feature, in the feature's unit.
+FEATURE_BOUNDS: dict[str, tuple[float, float]] = {
+    "x": (-POS_BOUND, POS_BOUND),  # [m] world
+    "y": (-POS_BOUND, POS_BOUND),  # [m] world
+    "dx": (-REL_BOUND, REL_BOUND),  # [m] relative to the ego
+    "dy": (-REL_BOUND, REL_BOUND),  # [m] relative to the ego
+    "heading": (-np.pi, np.pi),  # [rad]
+    "speed": (-SPEED_BOUND, SPEED_BOUND),  # [m/s]
+    "vx": (-SPEED_BOUND, SPEED_BOUND),  # [m/s]
+    "vy": (-SPEED_BOUND, SPEED_BOUND),  # [m/s]
+    "length": (0.0, SIZE_BOUND),  # [m]
+    "width": (0.0, SIZE_BOUND),  # [m]
+    "acceleration": (-ACC_BOUND, ACC_BOUND),  # [m/s2]
+    "route_fraction": (0.0, 1.0),  # [-]
+}
+
+
+def _feature_box(features: tuple[str, ...], rows: int | None = None) -> spaces.Box:
+    """Box over named features, (D,) or (rows, D), bounds from FEATURE_BOUNDS."""
+    low = np.array([FEATURE_BOUNDS[f][0] for f in features], dtype=np.float32)
+    high = np.array([FEATURE_BOUNDS[f][1] for f in features], dtype=np.float32)
+    if rows is not None:
+        low, high = np.tile(low, (rows, 1)), np.tile(high, (rows, 1))
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
 def _box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
     return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
 
@@ -128,65 +154,8 @@ class ClosedLoopEnv(gym.Env):
         )
         self.observation_space = spaces.Dict(
             {
-                "ego": spaces.Box(
-                    low=np.array(
-                        [
-                            -POS_BOUND,
-                            -POS_BOUND,
-                            -np.pi,
-                            -SPEED_BOUND,
-                            -SPEED_BOUND,
-                            -SPEED_BOUND,
-                            0,
-                            0,
-                            -ACC_BOUND,
-                            0,
-                        ],
-                        dtype=np.float32,
-                    ),
-                    high=np.array(
-                        [
-                            POS_BOUND,
-                            POS_BOUND,
-                            np.pi,
-                            SPEED_BOUND,
-                            SPEED_BOUND,
-                            SPEED_BOUND,
-                            SIZE_BOUND,
-                            SIZE_BOUND,
-                            ACC_BOUND,
-                            1,
-                        ],
-                        dtype=np.float32,
-                    ),
-                    dtype=np.float32,
-                ),  # fmt: skip
-                "neighbours": spaces.Box(
-                    low=np.tile(
-                        np.array(
-                            [-REL_BOUND, -REL_BOUND, -np.pi, -SPEED_BOUND, -SPEED_BOUND, -SPEED_BOUND, 0, 0],
-                            dtype=np.float32,
-                        ),
-                        (N, 1),
-                    ),
-                    high=np.tile(
-                        np.array(
-                            [
-                                REL_BOUND,
-                                REL_BOUND,
-                                np.pi,
-                                SPEED_BOUND,
-                                SPEED_BOUND,
-                                SPEED_BOUND,
-                                SIZE_BOUND,
-                                SIZE_BOUND,
-                            ],
-                            dtype=np.float32,
-                        ),
-                        (N, 1),
-                    ),
-                    dtype=np.float32,
-                ),  # fmt: skip
+                "ego": _feature_box(EGO_FEATURES),
+                "neighbours": _feature_box(NEIGHBOUR_FEATURES, rows=N),
                 "neighbour_mask": spaces.MultiBinary(N),
                 "pred_means": _box(-REL_BOUND, REL_BOUND, (M, N, F, 2)),
                 "pred_yaw": _box(-np.pi, np.pi, (M, N, F)),

@@ -14,19 +14,6 @@ from ipcc_sim.collision.workloads import dense_stress, lane_traffic
 from ipcc_sim.errors import UserError
 
 
-def _flat(wl):
-    S, M, A, T, _ = wl.positions.shape
-    L = np.broadcast_to(wl.length[:, None], (S, M, A)).reshape(S * M, A)
-    W = np.broadcast_to(wl.width[:, None], (S, M, A)).reshape(S * M, A)
-    return (
-        wl.positions.reshape(S * M, A, T, 2),
-        wl.yaw.reshape(S * M, A, T),
-        L,
-        W,
-        wl.valid.reshape(S * M, A, T),
-    )
-
-
 @pytest.mark.parametrize(
     ("kind", "n_scenes", "n_agents"), [("lane", 12, 8), ("lane", 2, 32), ("dense", 4, 8)]
 )
@@ -34,7 +21,7 @@ def test_box_rule_equals_all_pairs_naive_fcl_on_predicted_futures(kind, n_scenes
     rng = np.random.default_rng(7)
     make = lane_traffic if kind == "lane" else dense_stress
     wl = make(rng, n_scenes, n_agents)
-    pos, yaw, L, W, valid = _flat(wl)
+    pos, yaw, L, W, valid = wl.worlds()
     res = box_collisions(pos, yaw, L, W, valid)
     inp = prepare_inputs(pos, yaw, L, W, valid)
     collided, first, pairs, calls = naive_box_collisions(inp.pos, inp.yaw, inp.length, inp.width, inp.valid)
@@ -51,7 +38,7 @@ def test_leading_dims_are_worlds_and_results_keep_their_shape():
     rng = np.random.default_rng(3)
     wl = lane_traffic(rng, 5, 6, n_modes=3)
     res = box_collisions(wl.positions, wl.yaw, wl.length[:, None], wl.width[:, None], wl.valid)
-    flat = box_collisions(*_flat(wl))
+    flat = box_collisions(*wl.worlds())
     assert res.collided.shape == (5, 3) and res.first_step.shape == (5, 3)
     assert np.array_equal(res.collided.reshape(-1), flat.collided)
     assert np.array_equal(res.pairs, flat.pairs)

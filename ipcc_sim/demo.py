@@ -129,7 +129,10 @@ def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> d
         for role, ck in checkpoints.items():
             npz = out / "predictions" / f"{role}_{family}.npz"
             m = evaluate_checkpoint(
-                ck, scenes, out / "metrics" / f"{role}_{family}.json", predictions_path=npz,
+                ck,
+                scenes,
+                out / "metrics" / f"{role}_{family}.json",
+                predictions_path=npz,
                 dataset_id=f"demo/{family}",
             )
             coll = m["collisions"]["rates"]["box"]["top1"] if m.get("collisions") else float("nan")

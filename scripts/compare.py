@@ -12,21 +12,10 @@ starts with that family name.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
-
-import numpy as np
 
 from ipcc_sim.data.atomic import write_json_atomic
 from ipcc_sim.data.predictions import load_predictions
-from ipcc_sim.metrics.compare import compare_predictions
-
-
-def _subset(pred, family: str | None):
-    if not family:
-        return pred
-    keep = np.char.startswith(pred.scenario_id.astype(str), f"{family}-")
-    fields = {k: v[keep] for k, v in vars(pred).items() if isinstance(v, np.ndarray) and len(v) == len(keep)}
-    return replace(pred, **fields)
+from ipcc_sim.metrics.compare import compare_predictions, subset_family
 
 
 def main() -> None:
@@ -41,7 +30,7 @@ def main() -> None:
     preds = {}
     for item in args.predictions:
         name, _, path = item.partition("=")
-        preds[name] = _subset(load_predictions(path), args.family)
+        preds[name] = subset_family(load_predictions(path), args.family)
     res = compare_predictions(preds, args.baseline, resamples=args.resamples, seed=args.seed)
     n = len(preds[args.baseline].scenario_id)
     print(f"{args.family or 'all'}: {n} scenes, baseline {args.baseline}")

@@ -127,7 +127,7 @@ def run_sweep(
     ]
     t0 = time.perf_counter()
     if backend == "ray":
-        records = _run_ray(specs)
+        records = _run_ray(specs, workers)
     elif backend == "local":
         records = _run_local(specs, workers, progress)
     else:
@@ -163,12 +163,9 @@ def _run_local(specs: list[EpisodeSpec], workers: int, progress: bool) -> list[d
         return out
 
 
-def _run_ray(specs: list[EpisodeSpec]) -> list[dict]:
-    try:
-        import ray
-    except ImportError:
-        raise UserError("backend 'ray' needs the optional extra: pip install 'ipcc-sim[ray]'") from None
-    if not ray.is_initialized():
-        ray.init(ignore_reinit_error=True)
-    task = ray.remote(run_episode)
-    return list(ray.get([task.remote(s) for s in specs]))
+def _run_ray(specs: list[EpisodeSpec], workers: int) -> list[dict]:
+    from ipcc_sim.ray_session import ray_session
+
+    with ray_session(workers) as ray:
+        task = ray.remote(run_episode)
+        return list(ray.get([task.remote(s) for s in specs]))

@@ -3,12 +3,32 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 
 import numpy as np
 
 from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.errors import UserError
 from ipcc_sim.metrics.registry import get_metric
+
+
+def family_of(scenario_ids: np.ndarray) -> np.ndarray:
+    """(S,) family names from scenario ids ``<family>-<seed>-<index>``."""
+    return np.array([str(s).split("-", 1)[0] for s in scenario_ids])
+
+
+def subset_scenes(pred: JointPrediction, keep: np.ndarray) -> JointPrediction:
+    """The scenes where ``keep`` (S,) is True."""
+    S = len(keep)
+    fields = {
+        k: v[keep] for k, v in vars(pred).items() if isinstance(v, np.ndarray) and v.ndim and len(v) == S
+    }
+    return replace(pred, **fields)
+
+
+def subset_family(pred: JointPrediction, family: str | None) -> JointPrediction:
+    """The scenes of one family (all scenes for None)."""
+    return pred if not family else subset_scenes(pred, family_of(pred.scenario_id) == family)
 
 
 def paired_bootstrap(

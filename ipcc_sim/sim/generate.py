@@ -9,7 +9,6 @@ and writes exactly what an uninterrupted run would have.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -158,20 +157,12 @@ def _run_local(family: str, config: dict, seed: int, jobs: dict[int, list[int]],
 
 def _run_ray(family: str, config: dict, seed: int, jobs: dict[int, list[int]], workers: int) -> Iterator:
     """Yield (shard, scenes) from Ray tasks, at most ``workers`` in flight."""
-    try:
-        import ray
-    except ImportError:
-        raise UserError("--backend ray needs Ray: pip install 'ipcc-sim[ray]'") from None
-    started_here = not ray.is_initialized()
-    if started_here:
-        if os.environ.get("RAY_ADDRESS"):
-            ray.init(log_to_driver=False)  # join the cluster RAY_ADDRESS names
-        else:
-            ray.init(num_cpus=workers, log_to_driver=False, include_dashboard=False)
-    remote = ray.remote(simulate_shard)
-    queue = list(jobs.items())
-    in_flight: dict = {}
-    try:
+    from ipcc_sim.ray_session import ray_session
+
+    with ray_session(workers) as ray:
+        remote = ray.remote(simulate_shard)
+        queue = list(jobs.items())
+        in_flight: dict = {}
         while queue or in_flight:
             while queue and len(in_flight) < workers:
                 k, idx = queue.pop(0)
@@ -179,6 +170,3 @@ def _run_ray(family: str, config: dict, seed: int, jobs: dict[int, list[int]], w
             ready, _ = ray.wait(list(in_flight), num_returns=1)
             for ref in ready:
                 yield in_flight.pop(ref), ray.get(ref)
-    finally:
-        if started_here:
-            ray.shutdown()

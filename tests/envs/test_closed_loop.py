@@ -49,6 +49,19 @@ def test_sweep_results_do_not_depend_on_worker_count():
     assert one["episodes"][0]["env_seed"] != one["episodes"][1]["env_seed"]
 
 
+def _metrics_without_latency(result: dict) -> list[dict]:
+    lat = ("prediction_latency_ms", "planner_latency_ms")
+    return [{k: v for k, v in e["metrics"].items() if k not in lat} for e in result["episodes"]]
+
+
+def test_ray_backend_matches_local(ray_local):
+    kw = dict(families=["follow"], planners=["idm"], seeds=[0, 1], episodes=1, max_steps=15)
+    local = run_sweep(workers=1, **kw)
+    remote = run_sweep(backend="ray", workers=2, **kw)
+    assert _metrics_without_latency(remote) == _metrics_without_latency(local)
+    assert [e["env_seed"] for e in remote["episodes"]] == [e["env_seed"] for e in local["episodes"]]
+
+
 def test_cli_writes_results_and_a_gif(tmp_path):
     out, gif = tmp_path / "results.json", tmp_path / "ep.gif"
     rc = main(["closed-loop", "--scenario", "merge", "--policy", "idm", "--episodes", "2", "--seed", "3",

@@ -138,8 +138,7 @@ def test_bad_config_file_names_the_key(tmp_path, capsys):
     assert "behavior" in err and "behaviour" in err  # the unknown key and the valid ones
 
 
-def test_ray_backend_matches_local(clean_run, tmp_path):
-    pytest.importorskip("ray", reason="Ray is an optional extra (pip install 'ipcc-sim[ray]')")
+def test_ray_backend_matches_local(clean_run, tmp_path, ray_local):
     out = tmp_path / "ds"
     generate_dataset(
         "intersection",

@@ -63,6 +63,13 @@ def run(args: argparse.Namespace) -> int:
             f"{key:32s} n={c['n']:3d} collision {c['mean']:.3f} [{c['lo']:.3f}, {c['hi']:.3f}]  "
             f"progress {pr['mean']:6.1f} ± {pr['ci']:.1f} m  completion {rc['mean']:.2f} ± {rc['ci']:.2f}"
         )
+    for key, row in result["paired"].items():
+        c, pr = row["collisions"], row["progress_m"]
+        print(
+            f"{key:40s} n={row['n']:3d} collisions only-first {c['only_a']} only-second {c['only_b']} "
+            f"(McNemar p={c['mcnemar_p']:.3f})  progress diff {pr['diff']:+.1f} "
+            f"[{pr['diff_lo']:+.1f}, {pr['diff_hi']:+.1f}] m"
+        )
     if args.video:
         frames: list = []
         run_episode(

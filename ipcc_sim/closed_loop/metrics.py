@@ -90,3 +90,56 @@ def aggregate(records: list[dict]) -> dict:
     return {
         key: {m: mean_ci([e[m] for e in eps]) for m in EPISODE_METRICS} for key, eps in sorted(groups.items())
     }
+
+
+#: Metrics compared episode by episode between planners (same env seeds, so paired).
+PAIRED_METRICS = ("collision", "progress_m", "route_completion", "rms_jerk")
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Exact two-sided McNemar p-value from the discordant counts (binomial, p = 1/2)."""
+    from math import comb
+
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    k = min(only_a, only_b)
+    tail = sum(comb(n, i) for i in range(k + 1)) / 2**n
+    return float(min(1.0, 2 * tail))
+
+
+def paired_planner_differences(records: list[dict], resamples: int = 2000, seed: int = 0) -> dict:
+    """Every pair of planners of a family on the episodes both ran (matched by seed and episode).
+
+    Returns ``{"family/a vs b": {"n": episodes, metric: paired_bootstrap(a, b), "collisions":
+    {"only_a", "only_b", "both", "mcnemar_p"}}}``: differences are b − a.
+    """
+    from ipcc_sim.metrics.compare import paired_bootstrap
+
+    by: dict[str, dict[str, dict[tuple[int, int], dict]]] = {}
+    for r in records:
+        by.setdefault(r["family"], {}).setdefault(r["planner"], {})[(r["seed"], r["episode"])] = r["metrics"]
+    out: dict = {}
+    for fam, planners in sorted(by.items()):
+        names = sorted(planners)
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                keys = sorted(set(planners[a]) & set(planners[b]))
+                if not keys:
+                    continue
+                entry: dict = {"n": len(keys)}
+                for m in PAIRED_METRICS:
+                    va = np.array([planners[a][k][m] for k in keys], dtype=np.float64)
+                    vb = np.array([planners[b][k][m] for k in keys], dtype=np.float64)
+                    entry[m] = paired_bootstrap(va, vb, resamples=resamples, seed=seed)
+                ca = np.array([planners[a][k]["collision"] for k in keys]) > 0
+                cb = np.array([planners[b][k]["collision"] for k in keys]) > 0
+                only_a, only_b = int((ca & ~cb).sum()), int((cb & ~ca).sum())
+                entry["collisions"] = {
+                    "only_a": only_a,
+                    "only_b": only_b,
+                    "both": int((ca & cb).sum()),
+                    "mcnemar_p": mcnemar_p(only_a, only_b),
+                }
+                out[f"{fam}/{a} vs {b}"] = entry
+    return out

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ipcc_sim.closed_loop.metrics import aggregate, episode_metrics
+from ipcc_sim.closed_loop.metrics import aggregate, episode_metrics, paired_planner_differences
 from ipcc_sim.errors import UserError
 
 
@@ -138,6 +138,7 @@ def run_sweep(
                    "episodes_per_seed": episodes, "predictor": predictor, "max_steps": max_steps},
         "seconds": time.perf_counter() - t0,
         "summary": aggregate(records),
+        "paired": paired_planner_differences(records),
         "episodes": records,
     }  # fmt: skip
 

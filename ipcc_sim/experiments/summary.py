@@ -23,7 +23,7 @@ from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.atomic import write_json_atomic, write_text_atomic
 from ipcc_sim.experiments.spec import ExperimentSpec, RunSpec, TableSpec
 
-METRICS = ("min_joint_ade", "min_joint_fde", "scene_nll", "scene_nll_per_agent_step")
+METRICS = ("min_joint_ade", "min_joint_fde", "min_ade", "min_fde", "scene_nll", "scene_nll_per_agent_step")
 BYTES_PER_VALUE = 4  # float32
 
 
@@ -254,6 +254,7 @@ COLUMNS: tuple[tuple[str, Any], ...] = (
     ("minJointADE [m]", (("metrics.min_joint_ade", "{:.3f}"),)),
     ("minJointFDE [m]", (("metrics.min_joint_fde", "{:.3f}"),)),
     ("minJointFDE vs baseline", "rel"),
+    ("minFDE per agent [m]", (("metrics.min_fde", "{:.3f}"),)),
     ("scene NLL", (("metrics.scene_nll", "{:.1f}"),)),
     ("not-PD share (val)", (("not_pd_share.val", "{:.2f}"),)),
     ("box coll. top-1", (("collisions.box_top1", "{:.3f}"),)),

@@ -85,3 +85,29 @@ def test_cli_rejects_unknown_scenario_and_policy(tmp_path, capsys):
                  "--out", str(tmp_path / "r.json")]) == 2  # fmt: skip
     assert main(["closed-loop", "--scenario", "merge", "--policy", "idm", "--episodes", "1",
                  "--out", str(tmp_path / "r.json"), "--video", "x.avi"]) == 2  # fmt: skip
+
+
+def test_mcnemar_exact_p_values():
+    from ipcc_sim.closed_loop import mcnemar_p
+
+    assert mcnemar_p(0, 0) == 1.0
+    assert mcnemar_p(0, 5) == pytest.approx(2 / 32)  # 5 discordant, all one way
+    assert mcnemar_p(3, 3) == 1.0
+    assert mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)
+
+
+def test_planners_are_compared_episode_by_episode():
+    from ipcc_sim.closed_loop import paired_planner_differences
+
+    def rec(planner, seed, ep, crash, prog):
+        m = {"collision": crash, "progress_m": prog, "route_completion": 1.0, "rms_jerk": 0.0}
+        return {"family": "merge", "planner": planner, "seed": seed, "episode": ep, "metrics": m}
+
+    records = [rec("a", 0, e, float(e < 4), 10.0) for e in range(10)]
+    records += [rec("b", 0, e, float(e < 1), 12.0) for e in range(10)]
+    records += [rec("b", 1, 0, 1.0, 0.0)]  # unmatched: a never ran seed 1
+    out = paired_planner_differences(records, resamples=200)
+    row = out["merge/a vs b"]
+    assert row["n"] == 10
+    assert row["collisions"] == {"only_a": 3, "only_b": 0, "both": 1, "mcnemar_p": pytest.approx(0.25)}
+    assert row["collision"]["diff"] == pytest.approx(-0.3) and row["progress_m"]["diff"] == pytest.approx(2.0)

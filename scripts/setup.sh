@@ -11,6 +11,6 @@ fi
 VPY=.venv/bin/python
 "$VPY" -m pip install -q --upgrade pip
 "$VPY" -c "import torch" 2>/dev/null || "$VPY" -m pip install -q torch==2.13.0
-"$VPY" -m pip install -q -e '.[dev,ray,av2]'
+"$VPY" -m pip install -q -e '.[dev,ray,av2,video]'
 # av2's own scenario/map loaders, without its heavy optional dependency tree.
 "$VPY" -c "import av2" 2>/dev/null || "$VPY" -m pip install -q av2 --no-deps

@@ -1,4 +1,4 @@
-"""Write an episode's rgb frames as an animated GIF (Pillow) or MP4 (matplotlib + ffmpeg)."""
+"""Write an episode's rgb frames as an animated GIF (Pillow) or an H.264 MP4 (PyAV's bundled FFmpeg)."""
 
 from __future__ import annotations
 
@@ -23,22 +23,27 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> Pa
         images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
         return path
     if suffix == ".mp4":
-        import shutil
-
-        if shutil.which("ffmpeg") is None:
-            raise UserError(f"{path}: MP4 needs ffmpeg on PATH; write a .gif instead")
-        from matplotlib.animation import FFMpegWriter
-        from matplotlib.figure import Figure
-
-        h, w = frames[0].shape[:2]
-        fig = Figure(figsize=(w / 100, h / 100), dpi=100)
-        ax = fig.add_axes((0, 0, 1, 1))
-        ax.axis("off")
-        im = ax.imshow(frames[0])
-        writer = FFMpegWriter(fps=fps)
-        with writer.saving(fig, str(path), dpi=100):
-            for f in frames:
-                im.set_data(f)
-                writer.grab_frame()
-        return path
+        return _write_mp4(frames, path, fps)
     raise UserError(f"{path}: video must end in .gif or .mp4")
+
+
+def _write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> Path:
+    try:
+        import av
+    except ImportError:
+        raise UserError(f"{path}: MP4 needs PyAV: pip install 'ipcc-sim[video]' (or write a .gif)") from None
+    h, w = frames[0].shape[:2]
+    H, W = h + h % 2, w + w % 2  # yuv420p needs even sides
+    tmp = path.with_name(f".{path.name}.tmp")
+    with av.open(str(tmp), mode="w", format="mp4") as container:
+        stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = W, H, "yuv420p"
+        for f in frames:
+            padded = np.zeros((H, W, 3), dtype=np.uint8)
+            padded[:h, :w] = f[..., :3]
+            for packet in stream.encode(av.VideoFrame.from_ndarray(padded, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    tmp.replace(path)  # atomic: a failed encode leaves no half-written video
+    return path

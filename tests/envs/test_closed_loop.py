@@ -111,3 +111,16 @@ def test_planners_are_compared_episode_by_episode():
     assert row["n"] == 10
     assert row["collisions"] == {"only_a": 3, "only_b": 0, "both": 1, "mcnemar_p": pytest.approx(0.25)}
     assert row["collision"]["diff"] == pytest.approx(-0.3) and row["progress_m"]["diff"] == pytest.approx(2.0)
+
+
+def test_mp4_video_round_trips_frame_count_and_size(tmp_path):
+    av = pytest.importorskip("av", reason="MP4 needs the video extra (pip install 'ipcc-sim[video]')")
+    from ipcc_sim.closed_loop import write_video
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (45, 61, 3), dtype=np.uint8) for _ in range(7)]  # odd sides
+    path = write_video(frames, tmp_path / "ep.mp4", fps=10)
+    with av.open(str(path)) as c:
+        decoded = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert len(decoded) == 7 and decoded[0].shape == (46, 62, 3)
+    assert not list(tmp_path.glob(".*tmp"))

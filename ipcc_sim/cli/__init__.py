@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "collisions": "collisions",
     "analyze": "analyze",
     "closed-loop": "closed_loop",
+    "closed-loop-report": "closed_loop_report",
     "experiment": "experiment",
     "demo": "demo",
 }

@@ -143,3 +143,49 @@ def paired_planner_differences(records: list[dict], resamples: int = 2000, seed:
                 }
                 out[f"{fam}/{a} vs {b}"] = entry
     return out
+
+
+def markdown_tables(results: list[dict]) -> str:
+    """Markdown: one row per family/planner over the given sweep results, then the paired rows.
+
+    Rows of several results files are listed together (a later file's row replaces an earlier
+    one of the same family/planner); collision and success carry Wilson 95 % intervals, the
+    other means ± normal 95 % half-widths.
+    """
+    rows: dict[str, dict] = {}
+    paired: dict[str, dict] = {}
+    for res in results:
+        rows.update(res["summary"])
+        paired.update(res.get("paired") or paired_planner_differences(res["episodes"]))
+    lines = [
+        "| family/planner | n | collision (Wilson 95 %) | success | route completion | progress [m] "
+        "| min TTC [s] | RMS jerk [m/s³] | prediction ms | planner ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key in sorted(rows):
+        r = rows[key]
+        c = r["collision"]
+        lines.append(
+            f"| {key} | {c['n']} | {c['mean']:.3f} [{c['lo']:.2f}, {c['hi']:.2f}] "
+            f"| {r['success']['mean']:.2f} "
+            f"| {r['route_completion']['mean']:.2f} ± {r['route_completion']['ci']:.2f} "
+            f"| {r['progress_m']['mean']:.1f} ± {r['progress_m']['ci']:.1f} | {r['min_ttc_s']['mean']:.2f} "
+            f"| {r['rms_jerk']['mean']:.1f} | {r['prediction_latency_ms']['mean']:.1f} "
+            f"| {r['planner_latency_ms']['mean']:.1f} |"
+        )
+    if paired:
+        lines += [
+            "",
+            "| pair (a vs b, same episodes) | n | collisions only a / only b / both | McNemar p "
+            "| progress b − a [m] (95 % bootstrap) | route completion b − a |",
+            "|---|---|---|---|---|---|",
+        ]
+        for key in sorted(paired):
+            p = paired[key]
+            c, pr, rc = p["collisions"], p["progress_m"], p["route_completion"]
+            lines.append(
+                f"| {key} | {p['n']} | {c['only_a']} / {c['only_b']} / {c['both']} | {c['mcnemar_p']:.3f} "
+                f"| {pr['diff']:+.1f} [{pr['diff_lo']:+.1f}, {pr['diff_hi']:+.1f}] "
+                f"| {rc['diff']:+.3f} [{rc['diff_lo']:+.3f}, {rc['diff_hi']:+.3f}] |"
+            )
+    return "\n".join(lines) + "\n"

@@ -124,3 +124,15 @@ def test_mp4_video_round_trips_frame_count_and_size(tmp_path):
         decoded = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
     assert len(decoded) == 7 and decoded[0].shape == (46, 62, 3)
     assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_report_tabulates_results_files_and_refuses_other_json(tmp_path, capsys):
+    res = run_sweep(families=["follow"], planners=["idm", "sampling-cv"], seeds=[0], episodes=1, max_steps=10)
+    (tmp_path / "r.json").write_text(json.dumps(res))
+    assert main(["closed-loop-report", str(tmp_path / "r.json"), "--out", str(tmp_path / "t.md")]) == 0
+    table = (tmp_path / "t.md").read_text()
+    assert "| follow/idm | 1 |" in table and "| follow/sampling-cv | 1 |" in table
+    assert "| follow/idm vs sampling-cv | 1 |" in table
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["closed-loop-report", str(tmp_path / "bad.json")]) == 2
+    assert "bad.json: missing field 'summary'" in capsys.readouterr().err

@@ -10,8 +10,9 @@ Layout of ``out``::
     summary.json, tables.md    the aggregate over seeds (``ipcc_sim.experiments.summary``)
 
 Every stage resumes: datasets by shard, training from ``last.pt``, evaluation and summary are
-skipped when their files exist. Runs go to local worker processes (one torch thread each).
-Training across machines is ``torchrun`` (DDP) per run; this runner is the single-machine driver.
+skipped when their files exist. Runs go to local worker processes (one torch thread each); to
+spread a grid over machines, give each its ``--runs``/``--seeds`` share of one directory (one
+training run itself scales with ``ipcc-sim train`` under ``torchrun``).
 """
 
 from __future__ import annotations

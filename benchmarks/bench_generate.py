@@ -162,8 +162,7 @@ def main() -> None:
     w1 = bench_workers(args.family, 2 * n, 1, {})
     w2 = bench_workers(args.family, 2 * n, 2, {})
     print(
-        f"generate 1 worker {w1:8.2f} scenes/s, 2 workers {w2:8.2f} scenes/s: "
-        f"{w2 / w1:5.2f}x (target >= 1.7)"
+        f"generate 1 worker {w1:8.2f} scenes/s, 2 workers {w2:8.2f} scenes/s: {w2 / w1:5.2f}x (target >= 1.7)"
     )
 
 

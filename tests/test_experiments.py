@@ -57,7 +57,7 @@ def test_bundled_specs_load_and_expand_to_the_documented_grid() -> None:
     ],
 )
 def test_bad_specs_are_refused_naming_the_field(change: dict, expect: str) -> None:
-    with pytest.raises(UserError, match=None) as exc:
+    with pytest.raises(UserError) as exc:
         spec_from_dict(_smoke_dict(**change), "spec.json")
     assert expect in str(exc.value) and "spec.json" in str(exc.value)
 

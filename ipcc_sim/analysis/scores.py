@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from ipcc_sim.core.cholesky import cholesky_each
 from ipcc_sim.errors import UserError
 
 EIG_FLOOR = 1e-6  # [m²] relative floor of the repair: max(eig, EIG_FLOOR · mean diag)
@@ -30,24 +31,14 @@ EIG_FLOOR = 1e-6  # [m²] relative floor of the repair: max(eig, EIG_FLOOR · me
 def robust_cholesky(cov: np.ndarray) -> tuple[np.ndarray, int]:
     """Batched lower Cholesky of (..., D, D); non-PD matrices are symmetrised and their
     eigenvalues floored at EIG_FLOOR·mean(diag). Returns (L, number repaired)."""
-    try:
-        return np.linalg.cholesky(cov), 0
-    except np.linalg.LinAlgError:
-        pass
-    D = cov.shape[-1]
-    flat = cov.reshape(-1, D, D)
-    out = np.empty_like(flat, dtype=np.float64)
-    repaired = 0
-    for k in range(flat.shape[0]):
-        c = 0.5 * (flat[k] + flat[k].T)
-        try:
-            out[k] = np.linalg.cholesky(c)
-        except np.linalg.LinAlgError:
-            repaired += 1
-            w, V = np.linalg.eigh(c)
-            floor = EIG_FLOOR * max(float(np.abs(np.diag(c)).mean()), 1e-12)
-            out[k] = np.linalg.cholesky((V * np.maximum(w, floor)) @ V.T + floor * 1e-3 * np.eye(D))
-    return out.reshape(cov.shape), repaired
+
+    def floor_eigenvalues(c: np.ndarray, k: int) -> np.ndarray:
+        w, V = np.linalg.eigh(c)
+        floor = EIG_FLOOR * max(float(np.abs(np.diag(c)).mean()), 1e-12)
+        return np.linalg.cholesky((V * np.maximum(w, floor)) @ V.T + floor * 1e-3 * np.eye(c.shape[-1]))
+
+    L, repaired = cholesky_each(cov, floor_eigenvalues, np.float64)
+    return L, len(repaired)
 
 
 def block_diagonal(cov: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ipcc_sim.core.cholesky import cholesky_each
 from ipcc_sim.errors import UserError
 
 #: Cholesky fallback: jitter JITTER_REL * mean(diag) * 10**k, k = 0 .. JITTER_TRIES-1, then
@@ -63,35 +64,25 @@ def robust_cholesky(cov: np.ndarray) -> tuple[np.ndarray, FactorStats]:
     flat = cov.reshape(-1, D, D)  # (..., D, D) -> (n, D, D)
     flat = 0.5 * (flat + np.swapaxes(flat, -1, -2))
     stats = FactorStats(matrices=len(flat))
-    try:
-        L = np.linalg.cholesky(flat)
-        stats.cholesky = len(flat)
-        return L.reshape(cov.shape), stats
-    except np.linalg.LinAlgError:
-        pass
-    L = np.zeros_like(flat)
     eye = np.eye(D)
-    for n, m in enumerate(flat):
-        try:
-            L[n] = np.linalg.cholesky(m)
-            stats.cholesky += 1
-            continue
-        except np.linalg.LinAlgError:
-            pass
+
+    def jitter_then_clip(m: np.ndarray, k: int) -> np.ndarray:
         scale = max(float(np.mean(np.abs(np.diag(m)))), 1e-12)
-        for k in range(JITTER_TRIES):
-            jit = JITTER_REL * scale * 10.0**k
+        for t in range(JITTER_TRIES):
+            jit = JITTER_REL * scale * 10.0**t
             try:
-                L[n] = np.linalg.cholesky(m + jit * eye)
-                stats.jitter += 1
-                stats.max_jitter = max(stats.max_jitter, jit)
-                break
+                L = np.linalg.cholesky(m + jit * eye)
             except np.linalg.LinAlgError:
                 continue
-        else:
-            vals, vecs = np.linalg.eigh(m)
-            L[n] = vecs * np.sqrt(np.clip(vals, 0.0, None))  # not triangular; L Lᵀ = clipped m
-            stats.eig_clip += 1
+            stats.jitter += 1
+            stats.max_jitter = max(stats.max_jitter, jit)
+            return L
+        vals, vecs = np.linalg.eigh(m)
+        stats.eig_clip += 1
+        return vecs * np.sqrt(np.clip(vals, 0.0, None))  # not triangular; L Lᵀ = clipped m
+
+    L, repaired = cholesky_each(flat, jitter_then_clip)
+    stats.cholesky = len(flat) - len(repaired)
     return L.reshape(lead + (D, D)), stats
 
 

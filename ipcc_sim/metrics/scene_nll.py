@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from ipcc_sim.core.cholesky import cholesky_each
 from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.metrics.registry import MetricResult, register, scored_steps
 
@@ -49,42 +50,29 @@ def mode_log_likelihood(pred: JointPrediction) -> tuple[np.ndarray, np.ndarray, 
 
 def _cholesky(cov: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, int]:
     """Batched Cholesky; non-PD matrices get a shift on their ``active`` coordinates only."""
-    try:
-        return np.linalg.cholesky(cov), 0
-    except np.linalg.LinAlgError:
-        pass
-    n = cov.shape[-1]
-    flat = cov.reshape(-1, n, n)
-    act = active.reshape(-1, n)
-    out = np.empty_like(flat)
-    repaired = 0
-    for k in range(flat.shape[0]):
-        c = 0.5 * (flat[k] + flat[k].T)
-        try:
-            out[k] = np.linalg.cholesky(c)
-        except np.linalg.LinAlgError:
-            repaired += 1
-            a = act[k]
-            d = np.abs(np.diag(c))[a]
-            floor = EIG_FLOOR * max(float(d.mean()) if d.size else 1.0, 1e-12)
-            eye_a = np.diag(a.astype(np.float64))
-            done = False
-            for j in JITTER_LADDER:
-                try:
-                    out[k] = np.linalg.cholesky(c + j * floor / EIG_FLOOR * eye_a)
-                    done = True
-                    break
-                except np.linalg.LinAlgError:
-                    continue
-            lam = float(np.linalg.eigvalsh(c)[0])
-            shift = max(-lam, 0.0) * 1.01 + floor
-            for _ in range(0 if done else 20):
-                try:
-                    out[k] = np.linalg.cholesky(c + shift * eye_a)
-                    break
-                except np.linalg.LinAlgError:
-                    shift *= 10
-    return out.reshape(cov.shape), repaired
+    act = active.reshape(-1, cov.shape[-1])
+
+    def shift_active(c: np.ndarray, k: int) -> np.ndarray:
+        a = act[k]
+        d = np.abs(np.diag(c))[a]
+        floor = EIG_FLOOR * max(float(d.mean()) if d.size else 1.0, 1e-12)
+        eye_a = np.diag(a.astype(np.float64))
+        for j in JITTER_LADDER:
+            try:
+                return np.linalg.cholesky(c + j * floor / EIG_FLOOR * eye_a)
+            except np.linalg.LinAlgError:
+                continue
+        lam = float(np.linalg.eigvalsh(c)[0])
+        shift = max(-lam, 0.0) * 1.01 + floor
+        for _ in range(20):
+            try:
+                return np.linalg.cholesky(c + shift * eye_a)
+            except np.linalg.LinAlgError:
+                shift *= 10
+        raise np.linalg.LinAlgError(f"scene_nll: covariance {k} is not PD after a shift of {shift:.3g}")
+
+    L, repaired = cholesky_each(cov, shift_active)
+    return L, len(repaired)
 
 
 def scene_log_likelihood(pred: JointPrediction) -> tuple[np.ndarray, np.ndarray]:

@@ -88,34 +88,42 @@ class IPCCHead(JointHead):
         return ipcc_joint_cov(scale, corr, p, signs, self.cfg.reg), p
 
 
-class IPCCPDHead(JointHead):
-    """``ipcc_pd``: Σ = F (P̃ ⊗ I₂) Fᵀ + Δ_reg·I with F = blockdiag(chol(Σ_ii) diag(s_i))."""
+class _MixedIPCCHead(JointHead):
+    """The PD-by-construction IPCC heads: Σ = F (P̃ ⊗ ·) Fᵀ + Δ_reg·I with P̃ = (1 − ε)P + εI.
+
+    Subclasses give the per-agent factors F_i (B, M, F, A, 2, 2) and any further arguments of
+    ``structured_joint_cov``; P̃ is also returned as the head's IPCC matrix.
+    """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.relevance = RelevanceBlock(cfg, use_attention=True)
 
+    def factors(self, out: BackboneOutput, yaw: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        raise NotImplementedError  # pragma: no cover - abstract
+
     def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        p = self.relevance(out.latent, out.agent_valid)
+        p = self.relevance(out.latent, out.agent_valid)  # (B, M, F, A, A)
         p_mix = mix_with_identity(p, self.cfg.pd_eps)
-        scale, corr = _marginals_t(out)
-        signs = heading_signs(yaw.transpose(2, 3), zero_is_positive=True)  # (B, M, F, A, 2)
-        factors = bivariate_tril(scale, corr) * signs[..., None, :]  # column k scaled by s_k
-        cov = structured_joint_cov(factors, p_mix)
+        factors, *extra = self.factors(out, yaw, p)
+        cov = structured_joint_cov(factors, p_mix, *extra)
         eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
         return cov + self.cfg.reg * eye, p_mix
 
 
-class IPCCLonHead(JointHead):
+class IPCCPDHead(_MixedIPCCHead):
+    """``ipcc_pd``: Σ = F (P̃ ⊗ I₂) Fᵀ + Δ_reg·I with F = blockdiag(chol(Σ_ii) diag(s_i))."""
+
+    def factors(self, out: BackboneOutput, yaw: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        scale, corr = _marginals_t(out)
+        signs = heading_signs(yaw.transpose(2, 3), zero_is_positive=True)  # (B, M, F, A, 2)
+        return (bivariate_tril(scale, corr) * signs[..., None, :],)  # column k scaled by s_k
+
+
+class IPCCLonHead(_MixedIPCCHead):
     """``ipcc_lon``: heading-frame factors; only longitudinal increments correlated by P̃."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
-        super().__init__(cfg)
-        self.relevance = RelevanceBlock(cfg, use_attention=True)
-
-    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        p = self.relevance(out.latent, out.agent_valid)
-        p_mix = mix_with_identity(p, self.cfg.pd_eps)
+    def factors(self, out: BackboneOutput, yaw: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, ...]:
         scale, corr = _marginals_t(out)
         th = yaw.transpose(2, 3)  # (B, M, A, F) -> (B, M, F, A)
         c, s = torch.cos(th), torch.sin(th)
@@ -123,11 +131,8 @@ class IPCCLonHead(JointHead):
         marg = bivariate_tril(scale, corr)
         marg = marg @ marg.transpose(-1, -2)  # Σ_ii
         local = rot.transpose(-1, -2) @ marg @ rot  # heading-frame marginal
-        factors = rot @ _chol2(local)
         eye_a = torch.eye(p.shape[-1], dtype=p.dtype, device=p.device).expand_as(p)
-        cov = structured_joint_cov(factors, p_mix, eye_a)
-        eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
-        return cov + self.cfg.reg * eye, p_mix
+        return rot @ _chol2(local), eye_a
 
 
 def _chol2(s: torch.Tensor) -> torch.Tensor:

@@ -30,7 +30,6 @@ from ipcc_sim.errors import UserError
 from ipcc_sim.metrics import compute_metrics
 
 
-@torch.no_grad()
 def predict_scenes(
     model: torch.nn.Module,
     scenes: Sequence[Scene],
@@ -44,6 +43,18 @@ def predict_scenes(
     ``cov`` is positive definite on the valid agents (``predictors.checkpoint.scored_covariance``:
     the training loss's repair rule); where the head's own Σ needed the repair it is in ``cov_raw``.
     """
+    return predict_scenes_counted(model, scenes, batch_size, max_lanes, max_lane_points)[0]
+
+
+@torch.no_grad()
+def predict_scenes_counted(
+    model: torch.nn.Module,
+    scenes: Sequence[Scene],
+    batch_size: int = 16,
+    max_lanes: int | None = 32,
+    max_lane_points: int | None = 20,
+) -> tuple[JointPrediction, int]:
+    """:func:`predict_scenes` and the number of (scene, mode, step) covariances it repaired to PD."""
     if not scenes:
         raise UserError("no scenes to predict")
     model.eval()
@@ -89,8 +100,8 @@ def predict_scenes(
         ipcc=np.concatenate(parts["ipcc"]) if parts["ipcc"] else None,
         **scene_fields(scenes, A_max),
     )
-    pred, _ = scored_covariance(pred)  # cov: the PD matrix every consumer scores and samples
-    return pred.validate()
+    pred, repaired = scored_covariance(pred)  # cov: the PD matrix every consumer scores and samples
+    return pred.validate(), repaired
 
 
 def _pad_cov(cov: np.ndarray, A_max: int) -> np.ndarray:
@@ -351,6 +362,7 @@ __all__ = [
     "load_scenes",
     "metric_values",
     "predict_scenes",
+    "predict_scenes_counted",
     "score",
     "skill_scores",
 ]

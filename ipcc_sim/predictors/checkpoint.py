@@ -36,23 +36,22 @@ def predict_checkpoint(
 
     Returns:
         ``(prediction, info)`` with ``info`` = ``checkpoint``, ``checkpoint_epoch``, ``config``
-        (the training config) and ``cov_repaired`` (matrices repaired to PD by ``predict_scenes``).
+        (the training config) and ``cov_repaired`` (the matrices ``predict_scenes`` repaired to PD).
     """
     import torch
 
-    from ipcc_sim.evaluate import predict_scenes
+    from ipcc_sim.evaluate import predict_scenes_counted
     from ipcc_sim.train.trainer import flush_denormals, load_checkpoint, model_from_checkpoint
 
     ck = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(ck)
     torch.set_num_threads(cfg.num_threads)
     with flush_denormals():  # as in training: denormals slow CPU kernels
-        pred = predict_scenes(model, scenes, batch_size, cfg.max_lanes, cfg.max_lane_points)
-    n = 0 if pred.cov_raw is None else int((pred.cov != pred.cov_raw).any((-1, -2)).sum())
+        pred, repaired = predict_scenes_counted(model, scenes, batch_size, cfg.max_lanes, cfg.max_lane_points)
     info = {
         "checkpoint": str(checkpoint),
         "checkpoint_epoch": int(ck["epoch"]),
         "config": cfg.to_dict(),
-        "cov_repaired": n,
+        "cov_repaired": repaired,
     }
     return pred, info

@@ -66,3 +66,37 @@ def test_family_comes_from_the_scene_not_the_id(world_factory):
     pred = constant_velocity(scenes)
     assert list(pred.family) == ["av2", "merge"] == list(scene_fields(scenes)["family"])
     assert list(subset_family(pred, "av2").scenario_id) == ["0a1b2c-d3"]
+
+
+def _checkpoint(path, head: str):
+    """An untrained checkpoint of ``head`` for the 4+6-step protocol of ``world_factory``."""
+    import torch
+
+    from ipcc_sim.models import ModelConfig, build_model
+    from ipcc_sim.train.config import TrainConfig
+    from ipcc_sim.train.trainer import CHECKPOINT_FORMAT, save_checkpoint
+
+    torch.manual_seed(0)
+    mc = ModelConfig(head=head, history_steps=4, future_steps=6, d_model=16, num_heads=2, num_modes=2)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "config": TrainConfig(model=mc).to_dict(),
+        "model": build_model(mc).state_dict(),
+        "epoch": 3,
+    }
+    save_checkpoint(path, payload)
+    return path
+
+
+@pytest.mark.parametrize("head", ["ipcc", "marginal"])
+def test_checkpoint_reports_the_covariances_predict_scenes_repaired(tmp_path, world_factory, head):
+    from ipcc_sim.predictors import predict
+
+    scenes = world_factory(S=3, A=5, K=4).scenes
+    pred, info = predict(f"checkpoint:{_checkpoint(tmp_path / 'ck.pt', head)}", scenes)
+    changed = 0 if pred.cov_raw is None else int((pred.cov != pred.cov_raw).any((-1, -2)).sum())
+    assert info["cov_repaired"] == changed and info["checkpoint_epoch"] == 3
+    if head == "ipcc":  # the paper-faithful Σ of 5 agents is indefinite: repaired and counted
+        assert changed > 0
+    else:  # block-diagonal marginals are PD: nothing repaired, nothing kept raw
+        assert changed == 0 and pred.cov_raw is None

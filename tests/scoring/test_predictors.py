@@ -100,3 +100,18 @@ def test_checkpoint_reports_the_covariances_predict_scenes_repaired(tmp_path, wo
         assert changed > 0
     else:  # block-diagonal marginals are PD: nothing repaired, nothing kept raw
         assert changed == 0 and pred.cov_raw is None
+
+
+def test_predictors_import_nothing_from_the_evaluation_above_them():
+    import ast
+    from pathlib import Path
+
+    import ipcc_sim.predictors as predictors
+
+    upward = []
+    for f in sorted(Path(predictors.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            names += [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            upward += [f"{f.name}: {n}" for n in names if n.startswith(("ipcc_sim.evaluate", "ipcc_sim.cli"))]
+    assert upward == []

@@ -5,7 +5,7 @@ futures the ``futures_*`` distribution metrics; null when no scene is valid), ``
 ``num_scenes``, ``dataset_id``, ``split``, ``futures`` (what was scored), ``references`` (the
 same metrics of ``cv`` and ``futures-oracle`` on the same scenes), ``skill`` per metric
 (``SKILL_RULE``), ``collisions`` (:func:`collision_rates`) and, for a checkpoint,
-``checkpoint``, ``checkpoint_epoch``, ``config`` and ``cov_repaired``.
+``checkpoint``, ``checkpoint_epoch``, ``config``, ``cov_repaired`` and ``num_threads``.
 
 ``predictions.npz`` follows docs/predictions.md / ``ipcc_sim.core.prediction``; a checkpoint's
 ``cov`` and ``ipcc`` are float32 (2A×2A per scene, mode and step is the bulk of the file).
@@ -25,7 +25,11 @@ from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.atomic import write_json_atomic
 from ipcc_sim.errors import UserError
 from ipcc_sim.metrics import compute_metrics
-from ipcc_sim.predictors.checkpoint import predict_scenes, predict_scenes_counted  # re-exported (public API)
+from ipcc_sim.predictors.checkpoint import (  # predict_scenes*: re-exported (public API)
+    PREDICT_THREADS,
+    predict_scenes,
+    predict_scenes_counted,
+)
 
 
 def collision_rates(pred: JointPrediction, samples: int = 0, seed: int = 0) -> dict[str, Any]:
@@ -216,6 +220,7 @@ def evaluate(
     collisions: bool = True,
     collision_samples: int = 0,
     oracle_modes: int = 6,
+    num_threads: int = PREDICT_THREADS,
 ) -> dict[str, Any]:
     """Predict ``scenes`` with the predictor ``spec``, score, write metrics.json (and predictions.npz).
 
@@ -225,6 +230,7 @@ def evaluate(
         out_json: metrics.json path (written atomically); predictions_path: predictions.npz or None.
         dataset_id, split: recorded in the report.
         batch_size: scenes per forward pass (checkpoints).
+        num_threads: torch intra-op threads of a checkpoint's forward passes (``PREDICT_THREADS``).
         collisions, collision_samples, oracle_modes: see :func:`score`.
 
     Returns:
@@ -233,7 +239,9 @@ def evaluate(
     from ipcc_sim.data.predictions import save_predictions
     from ipcc_sim.predictors import predict
 
-    pred, info = predict(spec, scenes, futures, batch_size=batch_size, oracle_modes=oracle_modes)
+    pred, info = predict(
+        spec, scenes, futures, batch_size=batch_size, oracle_modes=oracle_modes, num_threads=num_threads
+    )
     report = score(
         pred,
         scenes,

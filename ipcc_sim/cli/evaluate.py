@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split", default="test", choices=("test", "train", "val", "all"), help="split to score"
     )
     parser.add_argument("--batch-size", type=int, default=16, help="scenes per forward pass (checkpoints)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads of a checkpoint's forward passes (default 1: never oversubscribes shared cores)",
+    )
     parser.add_argument("--oracle-modes", type=int, default=6, help="modes M of the futures-oracle")
     parser.add_argument(
         "--collision-samples",
@@ -42,12 +48,14 @@ def run(args: argparse.Namespace) -> int:
     from ipcc_sim.errors import UserError
     from ipcc_sim.evaluate import evaluate, load_scenes
     from ipcc_sim.metrics import futures_metric_names, metric_names
-    from ipcc_sim.predictors import parse_spec
+    from ipcc_sim.predictors import PREDICT_THREADS, parse_spec
 
     if (args.predictor is None) == (args.checkpoint is None):
         raise UserError("give exactly one of --predictor SPEC or --checkpoint PATH")
     spec = parse_spec(args.predictor if args.predictor is not None else f"checkpoint:{args.checkpoint}")
-    for name in ("collision_samples", "batch_size", "oracle_modes"):
+    if args.threads is None:
+        args.threads = PREDICT_THREADS
+    for name in ("collision_samples", "batch_size", "oracle_modes", "threads"):
         low = 0 if name == "collision_samples" else 1
         if getattr(args, name) < low:
             raise UserError(f"--{name.replace('_', '-')}: must be >= {low}, got {getattr(args, name)}")
@@ -67,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         collisions=not args.no_collisions,
         collision_samples=args.collision_samples,
         oracle_modes=args.oracle_modes,
+        num_threads=args.threads,
     )
     names = [n for n in (*metric_names(), *futures_metric_names()) if n in report]
     summary = {k: report[k] for k in names}

@@ -15,6 +15,7 @@ from ipcc_sim.core.futures import SceneFutures
 from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.errors import UserError
+from ipcc_sim.predictors.checkpoint import PREDICT_THREADS
 from ipcc_sim.predictors.kinematic import constant_acceleration, constant_velocity
 from ipcc_sim.predictors.oracle import futures_oracle
 from ipcc_sim.predictors.truth import prediction_from_arrays, scene_fields
@@ -53,6 +54,7 @@ def predict(
     *,
     batch_size: int = 16,
     oracle_modes: int = 6,
+    num_threads: int = PREDICT_THREADS,
 ) -> tuple[JointPrediction, dict[str, Any]]:
     """Predict ``scenes`` (in their order) with the named predictor.
 
@@ -62,6 +64,7 @@ def predict(
         futures: their futures (aligned), needed by ``futures-oracle`` only.
         batch_size: scenes per forward pass of a checkpoint.
         oracle_modes: M of ``futures-oracle``.
+        num_threads: torch intra-op threads of a checkpoint (``checkpoint.PREDICT_THREADS``).
 
     Returns:
         ``(prediction, info for the report)``.
@@ -83,11 +86,12 @@ def predict(
         return load_for_scenes(sp.path, scenes), info
     from ipcc_sim.predictors.checkpoint import predict_checkpoint
 
-    pred, more = predict_checkpoint(sp.path, scenes, batch_size)
+    pred, more = predict_checkpoint(sp.path, scenes, batch_size, num_threads)
     return pred, {**info, **more}
 
 
 __all__ = [
+    "PREDICT_THREADS",
     "SPECS",
     "PredictorSpec",
     "constant_acceleration",

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,6 +18,34 @@ from ipcc_sim.predictors.truth import scene_fields
 
 if TYPE_CHECKING:
     import torch
+
+#: torch intra-op threads of a checkpoint's forward passes unless the caller asks for others. One,
+#: because torch's own default (one thread per core, in every process) oversubscribes the cores as
+#: soon as anything else runs beside it: several evaluations, closed-loop workers, other users.
+#: The training run's ``num_threads`` described the machine it trained on and is not used here.
+PREDICT_THREADS = 1
+
+
+@contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """torch's intra-op thread count set to ``n`` inside the block and restored after (None: unchanged).
+
+    Raises:
+        UserError: ``n`` < 1.
+    """
+    import torch
+
+    if n is None:
+        yield
+        return
+    if int(n) < 1:
+        raise UserError(f"num_threads: must be >= 1, got {n}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def scored_covariance(pred: JointPrediction) -> tuple[JointPrediction, int]:
@@ -41,14 +70,23 @@ def predict_scenes(
     batch_size: int = 16,
     max_lanes: int | None = 32,
     max_lane_points: int | None = 20,
+    num_threads: int | None = PREDICT_THREADS,
 ) -> JointPrediction:
     """Predict every scene and return one world-frame JointPrediction padded to the max agent count.
 
     Padded agents: means 0, identity covariance blocks, uncorrelated, ``agent_valid`` False.
     ``cov`` is positive definite on the valid agents (:func:`scored_covariance`: the training
     loss's repair rule); where the head's own Σ needed the repair it is in ``cov_raw``.
+
+    Args:
+        model: a predictor (``ipcc_sim.models``), run in eval mode without gradients.
+        scenes: the scenes, predicted in their order.
+        batch_size: scenes per forward pass.
+        max_lanes, max_lane_points: lane map truncation (the training config's).
+        num_threads: torch intra-op threads during the forward passes (restored after);
+            None leaves torch's setting alone. Default ``PREDICT_THREADS``.
     """
-    return predict_scenes_counted(model, scenes, batch_size, max_lanes, max_lane_points)[0]
+    return predict_scenes_counted(model, scenes, batch_size, max_lanes, max_lane_points, num_threads)[0]
 
 
 def predict_scenes_counted(
@@ -57,6 +95,7 @@ def predict_scenes_counted(
     batch_size: int = 16,
     max_lanes: int | None = 32,
     max_lane_points: int | None = 20,
+    num_threads: int | None = PREDICT_THREADS,
 ) -> tuple[JointPrediction, int]:
     """:func:`predict_scenes` and the number of (scene, mode, step) covariances it repaired to PD."""
     import torch
@@ -76,7 +115,7 @@ def predict_scenes_counted(
         )
     A_max = max(s.num_agents for s in scenes)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("means", "yaw", "cov", "probs", "ipcc")}
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads(num_threads):
         for i in range(0, len(ds), batch_size):
             items = [ds[j] for j in range(i, min(i + batch_size, len(ds)))]
             batch = collate_scenes(items)
@@ -119,27 +158,37 @@ def _pad_cov(cov: np.ndarray, A_max: int) -> np.ndarray:
 
 
 def predict_checkpoint(
-    checkpoint: str | Path, scenes: Sequence[Scene], batch_size: int = 16
+    checkpoint: str | Path,
+    scenes: Sequence[Scene],
+    batch_size: int = 16,
+    num_threads: int = PREDICT_THREADS,
 ) -> tuple[JointPrediction, dict[str, Any]]:
     """World-frame prediction of a checkpoint on ``scenes`` and the provenance for the report.
 
+    Args:
+        checkpoint: an ``ipcc-sim train`` checkpoint.
+        scenes: the scenes, predicted in their order.
+        batch_size: scenes per forward pass.
+        num_threads: torch intra-op threads of the forward passes (``PREDICT_THREADS``).
+
     Returns:
         ``(prediction, info)`` with ``info`` = ``checkpoint``, ``checkpoint_epoch``, ``config``
-        (the training config) and ``cov_repaired`` (the matrices :func:`predict_scenes` repaired to PD).
+        (the training config), ``cov_repaired`` (the matrices :func:`predict_scenes` repaired to
+        PD) and ``num_threads``.
     """
-    import torch
-
     from ipcc_sim.train.trainer import flush_denormals, load_checkpoint, model_from_checkpoint
 
     ck = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(ck)
-    torch.set_num_threads(cfg.num_threads)
     with flush_denormals():  # as in training: denormals slow CPU kernels
-        pred, repaired = predict_scenes_counted(model, scenes, batch_size, cfg.max_lanes, cfg.max_lane_points)
+        pred, repaired = predict_scenes_counted(
+            model, scenes, batch_size, cfg.max_lanes, cfg.max_lane_points, num_threads
+        )
     info = {
         "checkpoint": str(checkpoint),
         "checkpoint_epoch": int(ck["epoch"]),
         "config": cfg.to_dict(),
         "cov_repaired": repaired,
+        "num_threads": int(num_threads),
     }
     return pred, info

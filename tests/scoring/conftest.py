@@ -108,3 +108,28 @@ def make_world(
 @pytest.fixture
 def world_factory():
     return make_world
+
+
+def _checkpoint(path, head: str = "ipcc"):
+    """An untrained checkpoint of ``head`` for the 4+6-step protocol of ``world_factory``."""
+    import torch
+
+    from ipcc_sim.models import ModelConfig, build_model
+    from ipcc_sim.train.config import TrainConfig
+    from ipcc_sim.train.trainer import CHECKPOINT_FORMAT, save_checkpoint
+
+    torch.manual_seed(0)
+    mc = ModelConfig(head=head, history_steps=4, future_steps=6, d_model=16, num_heads=2, num_modes=2)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "config": TrainConfig(model=mc).to_dict(),
+        "model": build_model(mc).state_dict(),
+        "epoch": 3,
+    }
+    save_checkpoint(path, payload)
+    return path
+
+
+@pytest.fixture
+def checkpoint_factory():
+    return _checkpoint

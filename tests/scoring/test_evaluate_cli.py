@@ -156,3 +156,20 @@ def test_predictor_and_checkpoint_are_one_choice(tmp_path, dataset, capsys):
     assert code == 2 and "--checkpoint" in cap.err
     code, cap = _evaluate(capsys, "--data", d, "--predictor", "magic", "--out", tmp_path / "m.json")
     assert code == 2 and "futures-oracle" in cap.err
+
+
+def test_checkpoint_threads_are_an_option_recorded_in_the_report(
+    tmp_path, dataset, capsys, checkpoint_factory
+):
+    d, _ = dataset
+    ck = checkpoint_factory(tmp_path / "ck.pt")
+    out = tmp_path / "m.json"
+    code, cap = _evaluate(
+        capsys, "--data", d, "--checkpoint", ck, "--out", out, "--split", "all", "--threads", "0"
+    )
+    assert code == 2 and "--threads" in cap.err and not out.exists()
+    code, _ = _evaluate(
+        capsys, "--data", d, "--checkpoint", ck, "--out", out, "--split", "all", "--threads", "2"
+    )
+    report = json.loads(out.read_text())
+    assert code == 0 and report["num_threads"] == 2 and report["cov_repaired"] > 0

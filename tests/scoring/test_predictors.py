@@ -68,32 +68,14 @@ def test_family_comes_from_the_scene_not_the_id(world_factory):
     assert list(subset_family(pred, "av2").scenario_id) == ["0a1b2c-d3"]
 
 
-def _checkpoint(path, head: str):
-    """An untrained checkpoint of ``head`` for the 4+6-step protocol of ``world_factory``."""
-    import torch
-
-    from ipcc_sim.models import ModelConfig, build_model
-    from ipcc_sim.train.config import TrainConfig
-    from ipcc_sim.train.trainer import CHECKPOINT_FORMAT, save_checkpoint
-
-    torch.manual_seed(0)
-    mc = ModelConfig(head=head, history_steps=4, future_steps=6, d_model=16, num_heads=2, num_modes=2)
-    payload = {
-        "format": CHECKPOINT_FORMAT,
-        "config": TrainConfig(model=mc).to_dict(),
-        "model": build_model(mc).state_dict(),
-        "epoch": 3,
-    }
-    save_checkpoint(path, payload)
-    return path
-
-
 @pytest.mark.parametrize("head", ["ipcc", "marginal"])
-def test_checkpoint_reports_the_covariances_predict_scenes_repaired(tmp_path, world_factory, head):
+def test_checkpoint_reports_the_covariances_predict_scenes_repaired(
+    tmp_path, world_factory, checkpoint_factory, head
+):
     from ipcc_sim.predictors import predict
 
     scenes = world_factory(S=3, A=5, K=4).scenes
-    pred, info = predict(f"checkpoint:{_checkpoint(tmp_path / 'ck.pt', head)}", scenes)
+    pred, info = predict(f"checkpoint:{checkpoint_factory(tmp_path / 'ck.pt', head)}", scenes)
     changed = 0 if pred.cov_raw is None else int((pred.cov != pred.cov_raw).any((-1, -2)).sum())
     assert info["cov_repaired"] == changed and info["checkpoint_epoch"] == 3
     if head == "ipcc":  # the paper-faithful Σ of 5 agents is indefinite: repaired and counted
@@ -115,3 +97,35 @@ def test_predictors_import_nothing_from_the_evaluation_above_them():
             names += [a.name for a in node.names] if isinstance(node, ast.Import) else []
             upward += [f"{f.name}: {n}" for n in names if n.startswith(("ipcc_sim.evaluate", "ipcc_sim.cli"))]
     assert upward == []
+
+
+def test_forward_passes_run_on_the_threads_asked_for_and_torchs_setting_comes_back(world_factory):
+    import torch
+
+    from ipcc_sim.models import ModelConfig, build_model
+    from ipcc_sim.predictors.checkpoint import PREDICT_THREADS, predict_scenes
+
+    class Spy(torch.nn.Module):
+        def __init__(self, model):
+            super().__init__()
+            self.model, self.cfg, self.threads = model, model.cfg, []
+
+        def forward(self, batch):
+            self.threads.append(torch.get_num_threads())
+            return self.model(batch)
+
+    cfg = ModelConfig(head="marginal", history_steps=4, future_steps=6, d_model=16, num_heads=2, num_modes=2)
+    spy = Spy(build_model(cfg))
+    scenes = world_factory(S=3, K=2).scenes
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        predict_scenes(spy, scenes, batch_size=2)
+        assert spy.threads == [PREDICT_THREADS] * 2 and torch.get_num_threads() == 3
+        predict_scenes(spy, scenes, batch_size=3, num_threads=2)
+        predict_scenes(spy, scenes, batch_size=3, num_threads=None)  # torch's own setting
+        assert spy.threads[2:] == [2, 3] and torch.get_num_threads() == 3
+        with pytest.raises(UserError, match="num_threads"):
+            predict_scenes(spy, scenes, num_threads=0)
+    finally:
+        torch.set_num_threads(before)

@@ -4,7 +4,9 @@ The figure of record is the conditional planner's p95 step time (target <= 25 ms
 
 Run: .venv/bin/python benchmarks/bench_closed_loop.py [--steps 100] [--predictor cv|checkpoint:PATH]
 (with a checkpoint predictor set OMP_NUM_THREADS=1 on a shared machine: torch's thread pool
-contending with other processes makes each prediction ~8x slower)
+contending with other processes makes each prediction ~8x slower). Beside the wall-clock figures
+each planner row gives its CPU time per step (``time.thread_time``), which other processes on a
+shared machine inflate far less: compare versions by it when the load average is high.
 """
 
 from __future__ import annotations
@@ -64,13 +66,14 @@ def main() -> None:
         steps = max(args.steps // 5, 5) if pl.expensive else args.steps
         obs, _ = env.reset(seed=args.seed)
         pl.reset(env.planner_view(), args.seed)
-        plan_ms, step_ms, pred_ms, agents = [], [], [], []
+        plan_ms, cpu_ms, step_ms, pred_ms, agents = [], [], [], [], []
         for _ in range(steps):
             agents.append(int(obs["neighbour_mask"].sum()))
             view = env.planner_view()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             a = pl.act(obs, view)
             plan_ms.append(1e3 * (time.perf_counter() - t0))
+            cpu_ms.append(1e3 * (time.thread_time() - c0))
             t0 = time.perf_counter()
             obs, _, term, trunc, _ = env.step(a)
             step_ms.append(1e3 * (time.perf_counter() - t0))
@@ -82,7 +85,7 @@ def main() -> None:
         modes = int(np.count_nonzero(obs["pred_probs"]))
         print(
             f"{name:30s} act (A=10 in {full:4.0%} of {steps} steps, M={modes}) {_stats(plan_ms)}  "
-            f"x{np.median(plan_ms) / base_med:6.2f} baseline"
+            f"x{np.median(plan_ms) / base_med:6.2f} baseline\n{'':30s} CPU time per act {_stats(cpu_ms)}"
         )
         results[name] = (plan_ms, step_ms, pred_ms)
     if "sampling" in results:

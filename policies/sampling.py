@@ -185,7 +185,8 @@ class SamplingPlanner(Planner):
         if n:
             L, _ = robust_cholesky(cov_o)  # (M', F, 2n, 2n)
             z = self.rng.standard_normal((K, Mp, 2 * n))  # one draw per sample for all steps
-            noise = np.einsum("mtij,kmj->kmti", L, z)  # (K, M', F, 2n)
+            # (M', F, 2n, 2n) @ (M', 1, 2n, K) -> (M', F, 2n, K) -> (K, M', F, 2n)
+            noise = np.matmul(L, z.transpose(1, 2, 0)[:, None]).transpose(3, 0, 1, 2)
             mean_o += np.tile(origin, n)  # back to the world frame
         yaw = obs["pred_yaw"][modes, :, :F].astype(np.float64)
         return mean_o, noise, post, idx, yaw, mask, _sizes(obs, mask)
@@ -214,21 +215,18 @@ class SamplingPlanner(Planner):
         mean_o, noise, post, idx, yaw, mask, sizes = self._conditional_parts(obs, view, plans)
         C, Mp, F = mean_o.shape[:3]
         K, n = noise.shape[0], len(idx)
-        risk = np.zeros(C)
         if not n:
-            return risk
-        for m in range(Mp):
-            cs = np.flatnonzero(post[:, m] >= MODE_FLOOR)
-            if not len(cs):
-                continue
-            s = (mean_o[cs, m][:, None] + noise[None, :, m]).reshape(len(cs), K, 1, F, n, 2)
-            r, _ = plan_collision_risk(
-                plans.position[cs], plans.yaw[cs], (ego.length, ego.width), s.transpose(0, 1, 2, 4, 3, 5),
-                yaw[m : m + 1][:, idx], sizes[idx, 0], sizes[idx, 1], np.ones(n, bool), np.ones(1),
-                margin=cfg.margin, discount=cfg.discount,
-            )  # fmt: skip
-            risk[cs] += post[cs, m] * r
-        return risk
+            return np.zeros(C)
+        # every (plan, mode) pair worth scoring, mode-major, scored in one batch of P "plans"
+        ms, cs = np.nonzero(post.T >= MODE_FLOOR)  # (P,), (P,)
+        s = (mean_o[cs, ms][:, None] + noise[:, ms].swapaxes(0, 1)).reshape(len(cs), K, 1, F, n, 2)
+        r, _ = plan_collision_risk(
+            plans.position[cs], plans.yaw[cs], (ego.length, ego.width), s.transpose(0, 1, 2, 4, 3, 5),
+            yaw[ms][:, None][:, :, idx], sizes[idx, 0], sizes[idx, 1], np.ones(n, bool), np.ones(1),
+            margin=cfg.margin, discount=cfg.discount,
+        )  # fmt: skip
+        # sums over the modes in mode order, as a loop over modes would
+        return np.bincount(cs, weights=post[cs, ms] * r, minlength=C)
 
     def risk(self, plans: EgoPlans, samples, yaw, probs, mask, sizes, view) -> np.ndarray:
         """(C,) risk of each plan against sampled futures (policies.scoring.plan_collision_risk)."""

@@ -37,7 +37,8 @@ def plan_collision_risk(
 
     Args:
         ego_pos: (C, F, 2) [m]; ego_yaw: (C, F) [rad]; ego_size: (length, width) [m].
-        others: (K, M, N, F, 2) or (C, K, M, N, F, 2) sampled centres [m]; others_yaw: (M, N, F) [rad].
+        others: (K, M, N, F, 2) or (C, K, M, N, F, 2) sampled centres [m].
+        others_yaw: (M, N, F) or, per plan, (C, M, N, F) predicted headings [rad].
         others_length, others_width: (N,) [m]; others_valid: (N,) bool.
         mode_probs: (M,) or (C, M), summing to 1 over M.
 
@@ -47,15 +48,17 @@ def plan_collision_risk(
     C, F, _ = ego_pos.shape
     others = others if others.ndim == 6 else others[None]  # (C or 1, K, M, N, F, 2)
     K, M, N = others.shape[1:4]
-    if others.shape[0] not in (1, C) or others.shape[1:] != (K, M, N, F, 2) or others_yaw.shape != (M, N, F):
+    yaw_ok = others_yaw.shape in ((M, N, F), (C, M, N, F))
+    if others.shape[0] not in (1, C) or others.shape[1:] != (K, M, N, F, 2) or not yaw_ok:
         raise ValueError(f"others {others.shape} / others_yaw {others_yaw.shape} do not match C={C}, F={F}")
+    oy = others_yaw if others_yaw.ndim == 4 else others_yaw[None]  # (C or 1, M, N, F)
     probs = np.broadcast_to(np.asarray(mode_probs, np.float64), (C, M))
     idx = np.flatnonzero(others_valid)
     if len(idx) == 0:
         return np.zeros(C), np.zeros((C, K, M), dtype=bool)
     # (C or 1, K, M, n, F, 2): no copy when every slot is valid
     o = others if len(idx) == N else others[:, :, :, idx]
-    oy = others_yaw if len(idx) == N else others_yaw[:, idx]  # (M, n, F)
+    oy = oy if len(idx) == N else oy[:, :, idx]  # (C or 1, M, n, F)
     # other centre minus ego centre, x and y apart (a reduction over a length-2 axis is slow)
     dx = o[..., 0] - ego_pos[:, None, None, None, :, 0]  # (C, K, M, n, F)
     dy = o[..., 1] - ego_pos[:, None, None, None, :, 1]
@@ -67,7 +70,7 @@ def plan_collision_risk(
     c, k, m, a, t = np.nonzero(near)
     hit_t = np.zeros((C, K, M, F), dtype=bool)  # any other hit at step t
     if len(c):
-        ye, yo = ego_yaw[c, t], oy[m, a, t]
+        ye, yo = ego_yaw[c, t], oy[c if len(oy) > 1 else 0, m, a, t]
         pen = sat_penetration(
             dx[c, k, m, a, t], dy[c, k, m, a, t], np.cos(ye), np.sin(ye), np.full(len(c), hl_e),
             np.full(len(c), hw_e), np.cos(yo), np.sin(yo), hlo[a], hwo[a],

@@ -61,6 +61,26 @@ def test_risk_prefilter_matches_brute_force_sat():
     assert want.any() and not want.all()
 
 
+def test_per_plan_headings_are_each_plans_own():
+    rng = np.random.default_rng(1)
+    C, K, M, N, F = 4, 3, 2, 5, 6
+    ego_pos = rng.uniform(-25, 25, (C, F, 2))
+    ego_yaw = rng.uniform(-np.pi, np.pi, (C, F))
+    others = rng.uniform(-25, 25, (C, K, M, N, F, 2))
+    oyaw = rng.uniform(-np.pi, np.pi, (C, M, N, F))
+    L, W, valid, probs = np.full(N, 4.5), np.full(N, 1.9), np.ones(N, bool), np.array([0.4, 0.6])
+    args = dict(margin=(1.0, 0.4), discount=0.9)
+    risk, collided = plan_collision_risk(
+        ego_pos, ego_yaw, (4.5, 1.9), others, oyaw, L, W, valid, probs, **args
+    )
+    for c in range(C):  # plan c alone, with the headings shared by "all" (one) plans
+        r, col = plan_collision_risk(ego_pos[c : c + 1], ego_yaw[c : c + 1], (4.5, 1.9), others[c : c + 1],
+                                     oyaw[c], L, W, valid, probs, **args)  # fmt: skip
+        np.testing.assert_allclose(risk[c], r[0])
+        np.testing.assert_array_equal(collided[c], col[0])
+    assert collided.any() and not collided.all()
+
+
 def test_risk_is_one_for_a_box_parked_on_every_plan():
     F = 10
     ego_pos = np.zeros((3, F, 2))

@@ -150,3 +150,19 @@ def per_sample_mean(values: np.ndarray, ok: np.ndarray) -> MetricResult:
     valid = n > 0
     mean = np.where(ok, values, 0.0).sum(1) / np.maximum(n, 1)
     return MetricResult(np.where(valid, mean, np.nan), valid)
+
+
+def expected_over_samples(
+    metric: Callable[[JointPrediction], MetricResult], pred: JointPrediction, fut: FutureSamples
+) -> MetricResult:
+    """E_k of a logged-future metric: ``metric`` with each sample k as the truth, :func:`per_sample_mean`.
+
+    Per scene the mean over the samples where ``metric`` is valid; a scene with none is invalid.
+    """
+    S, K = fut.valid.shape[:2]
+    vals = np.full((S, K), np.nan)
+    ok = np.zeros((S, K), bool)
+    for k in range(K):
+        r = metric(fut.as_truth(pred, k))
+        vals[:, k], ok[:, k] = r.values, r.valid
+    return per_sample_mean(vals, ok)

@@ -2,23 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ipcc_sim.core.prediction import JointPrediction
-from ipcc_sim.metrics.futures import FutureSamples, per_sample_mean, register_futures
+from ipcc_sim.metrics.futures import FutureSamples, expected_over_samples, register_futures
 from ipcc_sim.metrics.min_joint_ade import min_joint_ade
 from ipcc_sim.metrics.min_joint_fde import min_joint_fde
 from ipcc_sim.metrics.registry import MetricResult
-
-
-def _expected(metric, pred: JointPrediction, fut: FutureSamples) -> MetricResult:
-    S, K = fut.valid.shape[:2]
-    vals = np.full((S, K), np.nan)
-    ok = np.zeros((S, K), bool)
-    for k in range(K):
-        r = metric(fut.as_truth(pred, k))
-        vals[:, k], ok[:, k] = r.values, r.valid
-    return per_sample_mean(vals, ok)
 
 
 @register_futures("futures_min_joint_ade")
@@ -29,7 +17,7 @@ def futures_min_joint_ade(pred: JointPrediction, fut: FutureSamples) -> MetricRe
     t=0 and present in the sample. Aggregation: mean over the scene's samples with a valid
     entry, then mean over scenes.
     """
-    return _expected(min_joint_ade, pred, fut)
+    return expected_over_samples(min_joint_ade, pred, fut)
 
 
 @register_futures("futures_min_joint_fde")
@@ -39,4 +27,4 @@ def futures_min_joint_fde(pred: JointPrediction, fut: FutureSamples) -> MetricRe
     Selection: per sample, one mode for all agents, at the last step (agents present there).
     Aggregation: mean over the scene's samples with a valid final step, then mean over scenes.
     """
-    return _expected(min_joint_fde, pred, fut)
+    return expected_over_samples(min_joint_fde, pred, fut)

@@ -2,24 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.gaussian.arrays import block_diagonal
-from ipcc_sim.metrics.futures import FutureSamples, per_sample_mean, register_futures
+from ipcc_sim.metrics.futures import FutureSamples, expected_over_samples, register_futures
 from ipcc_sim.metrics.registry import MetricResult
-from ipcc_sim.metrics.scene_nll import scene_log_likelihood
-
-
-def _nll_per_agent_step(pred: JointPrediction, fut: FutureSamples) -> MetricResult:
-    S, K = fut.valid.shape[:2]
-    vals = np.full((S, K), np.nan)
-    ok = np.zeros((S, K), bool)
-    for k in range(K):
-        ll, n = scene_log_likelihood(fut.as_truth(pred, k))  # (S,), (S,)
-        ok[:, k] = (n > 0) & np.isfinite(ll)
-        vals[:, k] = -ll / np.maximum(n, 1)
-    return per_sample_mean(vals, ok)
+from ipcc_sim.metrics.scene_nll_per_agent_step import scene_nll_per_agent_step
 
 
 @register_futures("futures_nll_joint")
@@ -32,7 +19,7 @@ def futures_nll_joint(pred: JointPrediction, fut: FutureSamples) -> MetricResult
     that sample. Selection: the full mixture, all scored samples, agents valid at t=0 and present
     in the sample. Aggregation: mean over the scene's samples, then mean over scenes.
     """
-    return _nll_per_agent_step(pred, fut)
+    return expected_over_samples(scene_nll_per_agent_step, pred, fut)
 
 
 @register_futures("futures_nll_marginal")
@@ -44,4 +31,4 @@ def futures_nll_marginal(pred: JointPrediction, fut: FutureSamples) -> MetricRes
     ``futures_nll_marginal − futures_nll_joint`` is what the cross-agent covariances gain.
     Selection and aggregation: as ``futures_nll_joint``.
     """
-    return _nll_per_agent_step(pred.replace(cov=block_diagonal(pred.cov)), fut)
+    return expected_over_samples(scene_nll_per_agent_step, pred.replace(cov=block_diagonal(pred.cov)), fut)

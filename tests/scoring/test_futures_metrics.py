@@ -100,3 +100,23 @@ def test_scenes_without_futures_get_logged_metrics_only(world_factory):
     assert rep["futures_nll_joint"] == want["futures_nll_joint"]
     assert rep["skill"]["futures_nll_joint"] == 0.0  # cv against itself
     assert score(pred, w.scenes, None, collisions=False)["skill"] is None
+
+
+def test_expected_min_joint_errors_average_the_samples_present_and_skip_empty_ones(world_factory):
+    from ipcc_sim.metrics.futures import FutureSamples
+
+    w = world_factory(S=2, A=3, K=6)
+    pred = constant_velocity(w.scenes)  # one mode: minJoint is that mode's error
+    fut = future_samples(w.scenes, w.futures, 3, half="all")
+    valid = fut.valid.copy()
+    valid[0, 2] = False  # scene 0 lost sample 2 entirely: it must not count as an error of 0
+    valid[1, :, :, -1] = False  # scene 1 has no final step in any sample: no FDE, ADE still defined
+    fut = FutureSamples(fut.position, valid, fut.heading0, fut.interacting)
+    err = np.linalg.norm(pred.means[:, None, 0] - fut.position, axis=-1)  # (S, K, A, F)
+    ade = np.where(valid, err, 0).sum((2, 3)) / np.maximum(valid.sum((2, 3)), 1)  # (S, K)
+    fde = np.where(valid[..., -1], err[..., -1], 0).sum(2) / np.maximum(valid[..., -1].sum(2), 1)
+    got_ade = get_futures_metric("futures_min_joint_ade").fn(pred, fut)
+    got_fde = get_futures_metric("futures_min_joint_fde").fn(pred, fut)
+    np.testing.assert_allclose(got_ade.values, [np.delete(ade[0], 2).mean(), ade[1].mean()], rtol=1e-12)
+    np.testing.assert_allclose(got_fde.values[0], np.delete(fde[0], 2).mean(), rtol=1e-12)
+    assert list(got_ade.valid) == [True, True] and list(got_fde.valid) == [True, False]

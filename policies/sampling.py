@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ipcc_sim.collision.sampling import marginal_blocks, robust_cholesky, sample_futures
+from ipcc_sim.collision.sampling import jitter_clip_factor, marginal_blocks, sample_futures
 from ipcc_sim.envs.ego import ACC_MAX
 from ipcc_sim.envs.observation import NEIGHBOUR_FEATURES
 from ipcc_sim.errors import UserError
@@ -183,7 +183,7 @@ class SamplingPlanner(Planner):
         )
         noise = np.zeros((K, Mp, F, 2 * n))
         if n:
-            L, _ = robust_cholesky(cov_o)  # (M', F, 2n, 2n)
+            L, _ = jitter_clip_factor(cov_o)  # (M', F, 2n, 2n)
             z = self.rng.standard_normal((K, Mp, 2 * n))  # one draw per sample for all steps
             # (M', F, 2n, 2n) @ (M', 1, 2n, K) -> (M', F, 2n, K) -> (K, M', F, 2n)
             noise = np.matmul(L, z.transpose(1, 2, 0)[:, None]).transpose(3, 0, 1, 2)

@@ -5,7 +5,7 @@ from ipcc_sim.collision.geometry import EPS, box_corners, sat_penetration, swept
 from ipcc_sim.collision.pairs import PairCollisions
 from ipcc_sim.collision.report import collision_report, gt_yaw
 from ipcc_sim.collision.rules import av2_actor_collisions, interpret_circle_offsets, interpret_collisions
-from ipcc_sim.collision.sampling import marginal_blocks, robust_cholesky, sample_futures
+from ipcc_sim.collision.sampling import jitter_clip_factor, marginal_blocks, sample_futures
 
 __all__ = [
     "EPS",
@@ -17,8 +17,8 @@ __all__ = [
     "gt_yaw",
     "interpret_circle_offsets",
     "interpret_collisions",
+    "jitter_clip_factor",
     "marginal_blocks",
-    "robust_cholesky",
     "sample_futures",
     "sat_penetration",
     "swept_interval",

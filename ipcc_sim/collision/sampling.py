@@ -54,8 +54,14 @@ class FactorStats:
         }
 
 
-def robust_cholesky(cov: np.ndarray) -> tuple[np.ndarray, FactorStats]:
-    """Lower factors L with L Lᵀ ≈ cov for a batch of symmetric matrices, with a counted fallback.
+def jitter_clip_factor(cov: np.ndarray) -> tuple[np.ndarray, FactorStats]:
+    """Factors L with L Lᵀ ≈ cov for a batch of symmetric matrices: Cholesky, else jitter, else clipping.
+
+    The sampler's own rule (JITTER_REL, JITTER_TRIES above), on purpose not the scoring rule of
+    ``gaussian.arrays.robust_cholesky`` / ``repair_pd`` (jitter from 1e-6·s, then an eigenvalue
+    shift): a sampler needs only some L, no log-determinant, so it keeps a singular (PSD) matrix
+    as close to the prediction as it can — a deterministic agent stays deterministic. Unifying the
+    two would change every sample drawn. Where eigenvalue clipping was needed L is not triangular.
 
     Args:
         cov: (..., D, D) finite symmetric matrices.
@@ -101,7 +107,8 @@ def sample_futures(
     """K joint and K marginal samples of one scene's future, from the same standard normals.
 
     Per mode m and step t, agent positions are drawn from N(means[m, :, t], cov[m, t]) (joint)
-    and from N(means[m, :, t], blockdiag(cov[m, t])) (product of marginals), x = μ + L z. The
+    and from N(means[m, :, t], blockdiag(cov[m, t])) (product of marginals), x = μ + L z with L
+    from :func:`jitter_clip_factor`. The
     contract carries per-step covariances only, so the coupling across steps is a choice:
     ``steps="shared"`` uses one z per sample for all steps (smooth trajectories, each step's
     distribution exact); ``"independent"`` draws z per step (white, jittery trajectories, more
@@ -150,8 +157,8 @@ def sample_futures(
     marg = joint.copy()
     if len(idx) == 0:
         return joint, marg, FactorStats(), FactorStats()
-    Lj, sj = robust_cholesky(sub)
-    Lm, sm = robust_cholesky(marginal_blocks(sub))
+    Lj, sj = jitter_clip_factor(sub)
+    Lm, sm = jitter_clip_factor(marginal_blocks(sub))
     if steps == "shared":
         z = np.broadcast_to(rng.standard_normal((K, M, 1, 2 * len(idx))), (K, M, T, 2 * len(idx)))
     else:

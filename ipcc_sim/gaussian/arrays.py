@@ -124,7 +124,10 @@ def repair_pd(cov: np.ndarray, active: np.ndarray | None = None) -> tuple[np.nda
 def robust_cholesky(cov: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Lower Cholesky factors of (..., D, D) under the ``repair_pd`` rule: (L float64, number repaired).
 
-    PD batches get ``np.linalg.cholesky``'s answer bit for bit.
+    PD batches get ``np.linalg.cholesky``'s answer bit for bit. The collision sampler factors by
+    another rule on purpose (``collision.sampling.jitter_clip_factor``: smaller jitter, then
+    eigenvalue clipping, keeping singular matrices singular); the scores need this one, whose
+    log-determinant is finite.
     """
     L, _, repaired = _factor(cov, active)
     return L, int(repaired.sum())

@@ -8,8 +8,8 @@ import pytest
 from ipcc_sim.collision import (
     box_collisions,
     collision_report,
+    jitter_clip_factor,
     marginal_blocks,
-    robust_cholesky,
     sample_futures,
 )
 from ipcc_sim.errors import UserError
@@ -19,7 +19,7 @@ def test_cholesky_of_positive_definite_matrices_is_plain_and_exact():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(10, 4, 4))
     cov = X @ np.swapaxes(X, -1, -2) + 0.1 * np.eye(4)
-    L, stats = robust_cholesky(cov)
+    L, stats = jitter_clip_factor(cov)
     assert np.allclose(L @ np.swapaxes(L, -1, -2), cov)
     assert stats.as_dict() == {"matrices": 10, "cholesky": 10, "jitter": 0, "eig_clip": 0, "max_jitter": 0.0}
 
@@ -27,12 +27,24 @@ def test_cholesky_of_positive_definite_matrices_is_plain_and_exact():
 def test_cholesky_fallbacks_are_counted_and_never_nan():
     singular = np.array([[1.0, 1.0], [1.0, 1.0]])  # PSD, rank 1: needs jitter
     indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3, -1: needs clipping
-    L, stats = robust_cholesky(np.stack([np.eye(2), singular, indefinite]))
+    L, stats = jitter_clip_factor(np.stack([np.eye(2), singular, indefinite]))
     assert np.all(np.isfinite(L))
     assert (stats.cholesky, stats.jitter, stats.eig_clip) == (1, 1, 1)
     assert 0 < stats.max_jitter < 1e-2
     assert np.allclose(L[1] @ L[1].T, singular, atol=1e-6)
     assert np.allclose(L[2] @ L[2].T, [[1.5, 1.5], [1.5, 1.5]])  # nearest PSD of the indefinite one
+
+
+def test_the_sampler_keeps_a_deterministic_agent_deterministic_where_the_scoring_rule_may_not():
+    from ipcc_sim.gaussian.arrays import robust_cholesky
+
+    cov = np.diag([4.0, 4.0, 0.0, 0.0])  # agent 1 has no spread at all: PSD, singular
+    L_sample, stats = jitter_clip_factor(cov)
+    L_score, repaired = robust_cholesky(cov)
+    spread_sample = np.diag(L_sample @ L_sample.T)[2:]
+    spread_score = np.diag(L_score @ L_score.T)[2:]
+    assert stats.jitter == 1 and repaired == 1
+    assert np.all(spread_sample < 1e-7) and np.all(spread_score > 1e-6)  # s = mean diagonal = 2 m²
 
 
 def test_marginal_blocks_keep_only_each_agents_2x2_block():

@@ -183,3 +183,19 @@ def test_the_cli_path_reads_scenes_again_per_shard_and_checks_they_did_not_chang
     with pytest.raises(DataError, match="changed during the import") as exc:
         lazy[1]
     assert exc.value.path == str(src / "street-1" / "log_map_archive_street-1.json")
+
+
+@pytest.mark.parametrize("held", ['{"config": ', "[1, 2]"])
+def test_an_unreadable_dataset_identity_is_a_different_dataset_refused_then_replaced(
+    tmp_path: Path, capsys, held: str
+) -> None:
+    src, out = tmp_path / "av2", tmp_path / "ds"
+    fixtures.write_scenario(src, "street-1", fixtures.street_tracks(), map_json=fixtures.lane_map())
+    assert _import(src, out) == 0
+    (out / "metadata.json").write_text(held)
+    capsys.readouterr()
+    assert _import(src, out) == 2
+    assert "already holds a different dataset" in capsys.readouterr().err
+    assert (out / "metadata.json").read_text() == held
+    assert _import(src, out, "--overwrite") == 0
+    assert json.loads((out / "metadata.json").read_text())["family"] == "av2" and len(read_scenes(out)) == 1

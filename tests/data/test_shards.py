@@ -349,6 +349,18 @@ def test_writer_refuses_unfinished_dir_with_other_config(tmp_path: Path, fx) -> 
         _writer(tmp_path / "o", family="merge")
 
 
+@pytest.mark.parametrize(("held", "why"), [('{"family": ', "Expecting value"), ("[1]", "a JSON list")])
+def test_writer_refuses_a_dir_whose_identity_is_unreadable_naming_the_file(
+    tmp_path: Path, held: str, why: str
+) -> None:
+    d = tmp_path / "o"
+    _writer(d)
+    (d / "dataset.json").write_text(held)
+    with pytest.raises(UserError, match=f"dataset.json: unreadable dataset identity \\({why}"):
+        _writer(d)
+    assert (d / "dataset.json").read_text() == held
+
+
 def test_writer_refuses_non_empty_dir_that_is_not_a_dataset(tmp_path: Path) -> None:
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "thesis.tex").write_text("precious")

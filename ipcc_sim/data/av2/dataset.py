@@ -14,6 +14,7 @@ from ipcc_sim.core.scene import STATIC_OBJECT_TYPES, Protocol, Scene
 from ipcc_sim.data.av2 import lanes, scenario
 from ipcc_sim.data.av2.conventions import OBJECT_SIZES, STATIC_EXTENT, STATIC_MIN_SPAN
 from ipcc_sim.data.av2.load import Av2Import
+from ipcc_sim.data.storage.layout import held_identity
 from ipcc_sim.errors import UserError
 
 #: The limits an import ran under (stored in its config).
@@ -47,21 +48,6 @@ def import_config(imp: Av2Import, protocol: Protocol, *, no_map: bool) -> dict:
         "limits": dict(LIMITS),
         "report": imp.report(),
     }
-
-
-def _held_identity(out: Path) -> dict | None:
-    """The identity recorded in dataset directory ``out`` ({} if unreadable), None if it holds none."""
-    from ipcc_sim.data.storage.layout import IDENTITY, METADATA
-
-    for name in (METADATA, IDENTITY):
-        f = out / name
-        if f.is_file():
-            try:
-                held = json.loads(f.read_text())
-            except (OSError, ValueError):
-                return {}
-            return held if isinstance(held, dict) else {}
-    return None
 
 
 def _exchange(a: Path, b: Path) -> bool:
@@ -101,7 +87,10 @@ def write_dataset(
     if out.exists() and not out.is_dir():
         raise UserError(f"{out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
-        held = _held_identity(out)
+        try:
+            held = held_identity(out)
+        except UserError:  # an unreadable identity is some other dataset: refused, or replaced
+            held = {}
         if held is None:
             raise UserError(
                 f"{out} is not empty and holds no ipcc-sim dataset; refusing to write into it "

@@ -144,6 +144,31 @@ def read_regular(path: Path, limit: int) -> bytes:
         return fh.read(st.st_size)  # read(limit) would allocate ``limit`` bytes up front
 
 
+def held_identity(d: Path) -> dict | None:
+    """The dataset identity recorded in directory ``d``: ``metadata.json``, else ``dataset.json``.
+
+    The one lookup of every writer (``DatasetWriter`` and the AV2 import) deciding whether ``d``
+    is the dataset it was asked for. Returns None when ``d`` holds neither file.
+
+    Raises:
+        UserError: the file is unreadable or not a JSON object (named; the writer refuses ``d``).
+    """
+    for name in (METADATA, IDENTITY):
+        f = d / name
+        if not f.is_file():
+            continue
+        try:
+            held = json.loads(f.read_text())
+        except (OSError, ValueError) as exc:
+            why = str(exc)
+        else:
+            if isinstance(held, dict):
+                return held
+            why = f"a JSON {type(held).__name__}, not an object"
+        raise UserError(f"{f}: unreadable dataset identity ({why}); refusing to write into {d}")
+    return None
+
+
 def json_normal(obj: object, what: str) -> object:
     """``obj`` as it reads back from JSON (tuples become lists); UserError if not JSON-able."""
     try:

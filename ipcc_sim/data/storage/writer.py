@@ -56,6 +56,7 @@ from ipcc_sim.data.storage.layout import (
     TMP_RE,
     dataset_file,
     diff,
+    held_identity,
     json_normal,
     manifest_relpath,
     open_lock,
@@ -162,20 +163,10 @@ class DatasetWriter:
             raise UserError(f"{d} exists and is not a directory")
         if d.is_dir():
             refuse_links(d, _FOLDERS)
-            on_disk = None
-            for fname in (METADATA, IDENTITY):
-                f = d / fname
-                if f.is_file():
-                    try:
-                        meta = json.loads(f.read_text())
-                        on_disk = {k: meta.get(k) for k in self.identity}
-                        if "dataset_version" in meta:
-                            on_disk["dataset_version"] = meta["dataset_version"]
-                    except (OSError, ValueError, AttributeError) as exc:
-                        raise UserError(
-                            f"{f}: unreadable dataset identity ({exc}); refusing to write into {d}"
-                        ) from None
-                    break
+            meta = held_identity(d)
+            on_disk = None if meta is None else {k: meta.get(k) for k in self.identity}
+            if meta is not None and "dataset_version" in meta:
+                on_disk["dataset_version"] = meta["dataset_version"]
             if on_disk is None:
                 if any(not p.name.startswith(".") for p in d.iterdir()):
                     raise UserError(

@@ -24,7 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--episodes", type=int, required=True, help="episodes per (scenario, policy, seed)")
     p.add_argument("--seed", default="0", help="base seed, or a comma list of base seeds")
-    p.add_argument("--out", required=True, help="results JSON (summary + per-episode records)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="results JSON (summary + per-episode records), rewritten as episodes finish; "
+        "if it exists, its episodes are kept and only the missing ones run",
+    )
     p.add_argument("--video", help="also write the first episode as .gif or .mp4")
     p.add_argument("--predictor", default="cv", help="cv, ca or checkpoint:PATH (as in evaluate)")
     p.add_argument(
@@ -53,7 +58,6 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from ipcc_sim.closed_loop import EpisodeSpec, run_episode, run_sweep, write_video
-    from ipcc_sim.data.atomic import write_json_atomic
     from ipcc_sim.envs import FAMILY_ENV
     from ipcc_sim.errors import UserError
     from policies import PLANNERS
@@ -75,9 +79,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_sweep(
         families, planners, seeds, args.episodes, workers=args.workers, backend=args.backend,
         predictor=args.predictor, max_steps=args.max_steps, progress=args.progress,
-        interaction=args.interaction,
+        interaction=args.interaction, out=args.out,
     )  # fmt: skip
-    write_json_atomic(args.out, result)
     for key, row in result["summary"].items():
         c, pr, rc = row["collision"], row["progress_m"], row["route_completion"]
         print(

@@ -196,20 +196,22 @@ def paired_planner_differences(records: list[dict], resamples: int = 2000, seed:
 def markdown_tables(results: list[dict]) -> str:
     """Markdown: one row per family/planner over the given sweep results, then the paired rows.
 
-    Rows of several results files are listed together (a later file's row replaces an earlier
-    one of the same family/planner); collision and success carry Wilson 95 % intervals, the
-    other means ± normal 95 % half-widths.
+    Rows of several results files are listed together, each with its file's interaction preset
+    (a later file's row replaces an earlier one of the same family/planner and preset); collision
+    and success carry Wilson 95 % intervals, the other means ± normal 95 % half-widths.
     """
-    rows: dict[str, dict] = {}
-    paired: dict[str, dict] = {}
+    rows: dict[tuple[str, str], dict] = {}
+    paired: dict[tuple[str, str], dict] = {}
     for res in results:
-        rows.update(res["summary"])
-        paired.update(res.get("paired") or paired_planner_differences(res["episodes"]))
+        preset = res.get("config", {}).get("interaction", "none")
+        rows.update({(key, preset): row for key, row in res["summary"].items()})
+        pairs = res.get("paired") or paired_planner_differences(res["episodes"])
+        paired.update({(key, preset): row for key, row in pairs.items()})
     lines = [
-        "| family/planner | n | collision (Wilson 95 %) | success | route completion | progress [m] "
+        "| family/planner | preset | n | collision (Wilson 95 %) | success | route completion | progress [m] "
         "| min TTC [s] | RMS jerk [m/s³] | prediction ms | planner ms | at-fault collision "
         "| nuPlan-style score |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def opt(r: dict, m: str) -> str:  # results written before the score existed lack it
@@ -219,7 +221,7 @@ def markdown_tables(results: list[dict]) -> str:
         r = rows[key]
         c = r["collision"]
         lines.append(
-            f"| {key} | {c['n']} | {c['mean']:.3f} [{c['lo']:.2f}, {c['hi']:.2f}] "
+            f"| {key[0]} | {key[1]} | {c['n']} | {c['mean']:.3f} [{c['lo']:.2f}, {c['hi']:.2f}] "
             f"| {r['success']['mean']:.2f} "
             f"| {r['route_completion']['mean']:.2f} ± {r['route_completion']['ci']:.2f} "
             f"| {r['progress_m']['mean']:.1f} ± {r['progress_m']['ci']:.1f} | {r['min_ttc_s']['mean']:.2f} "
@@ -229,15 +231,16 @@ def markdown_tables(results: list[dict]) -> str:
     if paired:
         lines += [
             "",
-            "| pair (a vs b, same episodes) | n | collisions only a / only b / both | McNemar p "
+            "| pair (a vs b, same episodes) | preset | n | collisions only a / only b / both | McNemar p "
             "| progress b − a [m] (95 % bootstrap) | route completion b − a |",
-            "|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|",
         ]
         for key in sorted(paired):
             p = paired[key]
             c, pr, rc = p["collisions"], p["progress_m"], p["route_completion"]
             lines.append(
-                f"| {key} | {p['n']} | {c['only_a']} / {c['only_b']} / {c['both']} | {c['mcnemar_p']:.3f} "
+                f"| {key[0]} | {key[1]} | {p['n']} | {c['only_a']} / {c['only_b']} / {c['both']} "
+                f"| {c['mcnemar_p']:.3f} "
                 f"| {pr['diff']:+.1f} [{pr['diff_lo']:+.1f}, {pr['diff_hi']:+.1f}] "
                 f"| {rc['diff']:+.3f} [{rc['diff_lo']:+.3f}, {rc['diff_hi']:+.3f}] |"
             )

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from ipcc_sim.closed_loop.metrics import aggregate, episode_metrics, paired_planner_differences
+from ipcc_sim.closed_loop.metrics import episode_metrics
+from ipcc_sim.closed_loop.results import ResultsWriter, load_records, predictor_sha256, record_key
 from ipcc_sim.closed_loop.score import episode_score
 from ipcc_sim.errors import UserError
 
@@ -56,6 +58,27 @@ def make_env(
     return env.unwrapped
 
 
+#: Per-step series of the episode log: the log's key -> the env info key it is read from.
+STEP_KEYS = {
+    "acc": "ego_acceleration",
+    "ttc": "ttc",
+    "speed": "ego_speed",
+    "heading": "ego_heading",
+    "route_s": "progress_m",
+    "ttc_front": "ttc_front",
+    "drivable_violation_m": "drivable_violation_m",
+    "speed_limit": "speed_limit",
+}
+
+
+def _log_step(log: dict, info: dict) -> None:
+    """Append one step's info (from the observation before the first action on) to the log."""
+    for key, info_key in STEP_KEYS.items():
+        log[key].append(info[info_key])
+    if info["collision_event"] is not None:
+        log["collision_events"].append(info["collision_event"])
+
+
 def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
     """Run one episode; returns {family, planner, seed, episode, env_seed, metrics}.
 
@@ -71,23 +94,10 @@ def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
     obs, info = env.reset(seed=env_seed)
     planner.reset(env.planner_view(), env_seed)
     ego_id = info["ego_track_id"]
-    log = {"acc": [info["ego_acceleration"]], "dt": env.dt, "ttc": [info["ttc"]], "pred_latency": [],
-           "plan_latency": [], "npc_crashed": set()}  # fmt: skip
-    score_log = {"dt": env.dt, "collision_events": []}
-    score_keys = ("speed", "heading", "route_s", "ttc_front", "drivable_violation_m", "speed_limit")
-    for k in score_keys:
-        score_log[k] = []
-
-    def record_score_step(info: dict) -> None:
-        score_log["speed"].append(info["ego_speed"])
-        score_log["heading"].append(info["ego_heading"])
-        score_log["route_s"].append(info["progress_m"])
-        for k in ("ttc_front", "drivable_violation_m", "speed_limit"):
-            score_log[k].append(info[k])
-        if info["collision_event"] is not None:
-            score_log["collision_events"].append(info["collision_event"])
-
-    record_score_step(info)
+    # One per-step log read by both episode_metrics (raw rates) and episode_score (the composite).
+    log: dict = {"dt": env.dt, "pred_latency": [], "plan_latency": [], "npc_crashed": set(),
+                 "collision_events": [], **{k: [] for k in STEP_KEYS}}  # fmt: skip
+    _log_step(log, info)
     seen_crashed = {tid for tid, c in info["collisions"].items() if c}
     if frames is not None:
         frames.append(env.render())
@@ -97,9 +107,7 @@ def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
         log["plan_latency"].append(time.perf_counter() - t0)
         obs, _reward, terminated, truncated, info = env.step(action)
         log["pred_latency"].append(env.last_prediction_latency_s)
-        log["acc"].append(info["ego_acceleration"])
-        log["ttc"].append(info["ttc"])
-        record_score_step(info)
+        _log_step(log, info)
         for tid, crashed in info["collisions"].items():
             new = crashed and tid != ego_id and tid not in seen_crashed
             if new and not info["ego_crashed"] and ego_id not in info["box_overlaps"].get(tid, []):
@@ -113,9 +121,8 @@ def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
     log["crashed"] = info["ego_crashed"]
     log["progress_m"] = info["progress_m"]
     log["route_completion"] = info["route_completion"]
-    score_log["acc"] = log["acc"]
     duration = env.dt * (len(log["acc"]) - 1)
-    score_log["reference_progress_m"] = min(env.goal_distance, env.reference_speed * duration)
+    log["reference_progress_m"] = min(env.goal_distance, env.reference_speed * duration)
     env.close()
     return {
         "family": spec.family,
@@ -123,8 +130,9 @@ def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
         "seed": spec.seed,
         "episode": spec.episode,
         "env_seed": env_seed,
-        "metrics": {**episode_metrics(log), **episode_score(score_log)},
-        "collision_events": score_log["collision_events"],
+        "interaction": spec.interaction,
+        "metrics": {**episode_metrics(log), **episode_score(log)},
+        "collision_events": log["collision_events"],
     }
 
 
@@ -139,11 +147,14 @@ def run_sweep(
     max_steps: int = 250,
     progress: bool = False,
     interaction: str = "none",
+    out: str | Path | None = None,
 ) -> dict:
     """All episodes of families x planners x seeds x range(episodes); records and the aggregate.
 
     Results are identical for any worker count or backend (each episode is seeded by (seed,
-    episode) alone and records are sorted).
+    episode) alone and records are sorted). With ``out``, the results file is rewritten as
+    episodes finish (``ipcc_sim.closed_loop.results``); if it already exists, its episodes are
+    kept and only the missing ones run (UserError if it was written under other run settings).
     """
     from policies import PLANNERS
 
@@ -152,29 +163,32 @@ def run_sweep(
             raise UserError(f"unknown policy {p!r}; choose one of {list(PLANNERS)}")
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
+    config = {"families": list(families), "planners": list(planners), "seeds": list(seeds),
+              "episodes_per_seed": episodes, "predictor": predictor,
+              "predictor_sha256": predictor_sha256(predictor), "max_steps": max_steps,
+              "interaction": interaction}  # fmt: skip
+    records = load_records(out, config) if out is not None and Path(out).exists() else []
+    done = {record_key(r) for r in records}
     specs = [
         EpisodeSpec(f, p, s, e, predictor, max_steps, interaction)
         for f in families
         for p in planners
         for s in seeds
         for e in range(episodes)
+        if (f, p, int(s), e) not in done
     ]
+    if progress and done:
+        print(f"resuming {out}: {len(done)} episodes there, {len(specs)} to run", flush=True)
+    writer = ResultsWriter(out, config)
     t0 = time.perf_counter()
-    records = _run(specs, workers, backend, progress)
-    records.sort(key=lambda r: (r["family"], r["planner"], r["seed"], r["episode"]))
-    return {
-        "config": {"families": list(families), "planners": list(planners), "seeds": list(seeds),
-                   "episodes_per_seed": episodes, "predictor": predictor, "max_steps": max_steps,
-                   "interaction": interaction},
-        "seconds": time.perf_counter() - t0,
-        "summary": aggregate(records),
-        "paired": paired_planner_differences(records),
-        "episodes": records,
-    }  # fmt: skip
+    for rec in _run(specs, workers, backend, progress):
+        records.append(rec)
+        writer.save(records, time.perf_counter() - t0)
+    return writer.save(records, time.perf_counter() - t0, final=True)
 
 
-def _run(specs: list[EpisodeSpec], workers: int, backend: str, progress: bool) -> list[dict]:
-    """Every episode through the package's one parallel map (processes or Ray)."""
+def _run(specs: list[EpisodeSpec], workers: int, backend: str, progress: bool) -> Iterator[dict]:
+    """Every episode's record through the package's one parallel map (processes or Ray), as each ends."""
     from ipcc_sim.parallel import parallel_map
 
     jobs = [(n, (s,)) for n, s in enumerate(specs)]
@@ -187,4 +201,5 @@ def _run(specs: list[EpisodeSpec], workers: int, backend: str, progress: bool) -
         desc="closed loop",
         unit="episode",
     )
-    return [rec for _, rec in sorted(done, key=lambda kr: kr[0])]
+    for _, rec in done:
+        yield rec

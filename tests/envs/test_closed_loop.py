@@ -8,6 +8,7 @@ import pytest
 from ipcc_sim.cli import main
 from ipcc_sim.closed_loop import episode_metrics, mean_ci, run_sweep
 from ipcc_sim.closed_loop.metrics import EPISODE_METRICS, RAW_METRICS
+from ipcc_sim.closed_loop.runner import run_episode as _real_run_episode
 from ipcc_sim.closed_loop.score import SCORE_METRICS, episode_score
 from ipcc_sim.envs.fault import classify_collision
 
@@ -204,8 +205,75 @@ def test_report_tabulates_results_files_and_refuses_other_json(tmp_path, capsys)
     (tmp_path / "r.json").write_text(json.dumps(res))
     assert main(["closed-loop-report", str(tmp_path / "r.json"), "--out", str(tmp_path / "t.md")]) == 0
     table = (tmp_path / "t.md").read_text()
-    assert "| follow/idm | 1 |" in table and "| follow/sampling-cv | 1 |" in table
-    assert "| follow/idm vs sampling-cv | 1 |" in table
+    assert "| follow/idm | none | 1 |" in table and "| follow/sampling-cv | none | 1 |" in table
+    assert "| follow/idm vs sampling-cv | none | 1 |" in table
     (tmp_path / "bad.json").write_text("{}")
     assert main(["closed-loop-report", str(tmp_path / "bad.json")]) == 2
     assert "bad.json: missing field 'summary'" in capsys.readouterr().err
+
+
+class _Killed(Exception):
+    pass
+
+
+def _count_episodes(monkeypatch, fail_at: int | None = None) -> list:
+    """Wrap the runner's run_episode: returns the list of specs it ran; raises at call ``fail_at``."""
+    from ipcc_sim.closed_loop import runner
+
+    ran = []
+
+    def counted(spec):
+        if fail_at is not None and len(ran) == fail_at:
+            raise _Killed  # the sweep killed mid-run
+        ran.append(spec)
+        return _real_run_episode(spec)
+
+    monkeypatch.setattr(runner, "run_episode", counted)
+    return ran
+
+
+def test_sweep_resumes_from_its_results_file_and_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+    from ipcc_sim.closed_loop import results
+
+    monkeypatch.setattr(results, "SAVE_EVERY_S", 0.0)  # save after every episode
+    kw = dict(families=["follow"], planners=["idm"], seeds=[0], max_steps=10)
+    out = tmp_path / "r.json"
+    ran = _count_episodes(monkeypatch, fail_at=2)
+    with pytest.raises(_Killed):
+        run_sweep(episodes=3, out=out, **kw)
+    partial = json.loads(out.read_text())
+    assert len(ran) == 2 and [e["episode"] for e in partial["episodes"]] == [0, 1]
+    assert partial["complete"] is False and "paired" not in partial
+    ran = _count_episodes(monkeypatch)
+    resumed = run_sweep(episodes=4, out=out, **kw)  # finishes the sweep and extends it
+    assert [s.episode for s in ran] == [2, 3]
+    whole = run_sweep(episodes=4, **kw)
+    assert _metrics_without_latency(resumed) == _metrics_without_latency(whole)
+    assert json.loads(out.read_text())["complete"] is True
+
+
+def test_sweep_refuses_a_results_file_of_other_run_settings_and_leaves_it_alone(tmp_path):
+    from ipcc_sim.errors import UserError
+
+    out = tmp_path / "r.json"
+    run_sweep(families=["follow"], planners=["idm"], seeds=[0], episodes=1, max_steps=10, out=out)
+    before = out.read_bytes()
+    with pytest.raises(UserError, match="max_steps=10, this run has max_steps=12"):
+        run_sweep(families=["follow"], planners=["idm"], seeds=[0], episodes=1, max_steps=12, out=out)
+    other = tmp_path / "other.json"
+    other.write_text('{"a": 1}')
+    with pytest.raises(UserError, match="not a closed-loop results file"):
+        run_sweep(families=["follow"], planners=["idm"], seeds=[0], episodes=1, max_steps=10, out=other)
+    assert out.read_bytes() == before and other.read_text() == '{"a": 1}'
+
+
+def test_results_record_the_checkpoints_sha256():
+    import hashlib
+
+    from ipcc_sim.closed_loop.results import predictor_sha256
+
+    path = "ipcc_sim/assets/weights/ipcc.pt"
+    with open(path, "rb") as fh:
+        want = hashlib.sha256(fh.read()).hexdigest()
+    assert predictor_sha256(f"checkpoint:{path}") == want
+    assert predictor_sha256("cv") is None

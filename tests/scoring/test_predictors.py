@@ -68,18 +68,44 @@ def test_family_comes_from_the_scene_not_the_id(world_factory):
     assert list(subset_family(pred, "av2").scenario_id) == ["0a1b2c-d3"]
 
 
-@pytest.mark.parametrize("head", ["ipcc", "marginal"])
+def _indefinite(model):
+    """``model`` with a correlation beyond 1 between agents 0 and 1 in every covariance (never PD)."""
+    import dataclasses
+
+    import torch
+
+    class Indefinite(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.model, self.cfg = model, model.cfg
+
+        def forward(self, batch):
+            out = self.model(batch)
+            cov = out.cov.clone()
+            cov[..., 0, 2] = cov[..., 2, 0] = 2 * (cov[..., 0, 0] * cov[..., 2, 2]).sqrt()
+            return dataclasses.replace(out, cov=cov)
+
+    return Indefinite()
+
+
+@pytest.mark.parametrize("broken", [True, False])
 def test_checkpoint_reports_the_covariances_predict_scenes_repaired(
-    tmp_path, world_factory, checkpoint_factory, head
+    tmp_path, world_factory, checkpoint_factory, monkeypatch, broken
 ):
     from ipcc_sim.predictors import predict
+    from ipcc_sim.train import trainer
 
+    if broken:
+        rebuild = trainer.model_from_checkpoint
+        monkeypatch.setattr(
+            trainer, "model_from_checkpoint", lambda ck: (_indefinite(rebuild(ck)[0]), rebuild(ck)[1])
+        )
     scenes = world_factory(S=3, A=5, K=4).scenes
-    pred, info = predict(f"checkpoint:{checkpoint_factory(tmp_path / 'ck.pt', head)}", scenes)
+    pred, info = predict(f"checkpoint:{checkpoint_factory(tmp_path / 'ck.pt', 'marginal')}", scenes)
     changed = 0 if pred.cov_raw is None else int((pred.cov != pred.cov_raw).any((-1, -2)).sum())
     assert info["cov_repaired"] == changed and info["checkpoint_epoch"] == 3
-    if head == "ipcc":  # the paper-faithful Σ of 5 agents is indefinite: repaired and counted
-        assert changed > 0
+    if broken:  # every (scene, mode, step) matrix repaired, counted once
+        assert changed == np.prod(pred.cov.shape[:3])
     else:  # block-diagonal marginals are PD: nothing repaired, nothing kept raw
         assert changed == 0 and pred.cov_raw is None
 

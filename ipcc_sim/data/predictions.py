@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +18,9 @@ from ipcc_sim.errors import DataError, UserError
 
 #: Largest dims a predictions file may declare; a file beyond them is refused before any array is read.
 MAX_DIMS = {"S": 1_000_000, "M": 64, "A": 512, "T": 200}
-#: Largest decompressed size of all known fields together [bytes] (an honest 1000-scene file with
-#: M=6, A=8, T=30 holds about 0.4 GiB, almost all of it ``cov``).
+#: Largest decompressed size of all known fields together [bytes], a backstop above MAX_DIMS (whose
+#: product alone would allow terabytes): an honest 1000-scene file with M=6, A=8, T=30 holds about
+#: 0.4 GiB, almost all of it ``cov``. Nothing is decompressed beyond what the checked headers declare.
 MAX_TOTAL_BYTES = 8 * 2**30
 #: Largest ``.npy`` header [bytes] (numpy's own default limit).
 MAX_HEADER_BYTES = 10_000
@@ -75,20 +76,24 @@ def read_prediction_arrays(
     *,
     max_bytes: int = MAX_TOTAL_BYTES,
     unknown: str = "warn",
+    expect: Mapping[str, int] | None = None,
 ) -> dict[str, np.ndarray]:
     """The arrays of the FIELDS members of a predictions ``.npz``, each size checked before reading.
 
     Every member's ``.npy`` header is read first and its dtype and shape checked against FIELDS,
-    the others (S, M, A, T taken from ``means``, which must be present), ``MAX_DIMS`` and
-    ``max_bytes``, and its uncompressed size in the zip directory against the header, so that no
-    array is allocated or decompressed beyond what the checked headers declare. Members not in
-    FIELDS are never decompressed. Any MemoryError becomes a DataError naming the file.
+    the others (S, M, A, T taken from ``means``, which must be present), ``expect``, ``MAX_DIMS``
+    and ``max_bytes`` (the sum of what the declared shapes need), and its uncompressed size in the
+    zip directory against the header, so that no array is allocated or decompressed beyond what
+    the checked headers declare. Members not in FIELDS are never decompressed. Any MemoryError
+    becomes a DataError naming the file.
 
     Args:
         path: the ``.npz`` file.
         required: fields that must be present (``means`` always is).
         max_bytes: cap on the decompressed size of all read fields together [bytes].
         unknown: ``"warn"`` (skip other members with a warning) or ``"error"`` (refuse the file).
+        expect: dims the file must declare, e.g. ``{"S": 40, "A": 8, "T": 30}`` for the scenes a
+            file is scored on: a file declaring others is refused before anything is decompressed.
     """
     path = Path(path)
     if not path.is_file():
@@ -102,7 +107,7 @@ def read_prediction_arrays(
                     path, f"missing field(s) {missing}; a predictions file needs {list(required)}"
                 )
             headers = {name: _read_header(path, zf, name, info) for name, info in members.items()}
-            _check_headers(path, headers, max_bytes)
+            _check_headers(path, headers, max_bytes, expect or {})
             return {name: _read_array(path, zf, name, info, headers[name]) for name, info in members.items()}
     except MemoryError:
         raise DataError(path, "out of memory while reading the predictions") from None
@@ -163,8 +168,8 @@ def _read_header(path: Path, zf: zipfile.ZipFile, name: str, info: zipfile.ZipIn
         return shape, fortran, dtype, fp.tell()
 
 
-def _check_headers(path: Path, headers: dict[str, tuple], max_bytes: int) -> None:
-    """Refuse a header whose dtype, dims or size disagrees with FIELDS, ``means``, MAX_DIMS, max_bytes."""
+def _check_headers(path: Path, headers: dict[str, tuple], max_bytes: int, expect: Mapping[str, int]) -> None:
+    """Refuse a header whose dtype, dims or size disagrees with FIELDS, ``means``, ``expect``, the caps."""
     for name, (_, _, dtype, _) in headers.items():
         kind = FIELDS[name][1]
         if (
@@ -178,6 +183,15 @@ def _check_headers(path: Path, headers: dict[str, tuple], max_bytes: int) -> Non
     if len(means) != 5 or means[4] != 2:
         raise DataError(path, f"field 'means': expected shape (S, M, A, T, 2), header declares {means}")
     dims = dict(zip(("S", "M", "A", "T"), means[:4]))
+    differ = [d for d, n in expect.items() if dims[d] != n]
+    if differ:
+        want = ", ".join(f"{d}={expect[d]}" if d in expect else d for d in ("S", "M", "A", "T"))
+        raise DataError(
+            path,
+            f"field 'means': header declares shape {tuple(means)}, expected shape ({want}, 2) for the "
+            f"scored scenes ({', '.join(differ)} differ; S = scenes of the split (see --split), A = most "
+            "agents in a scene, T = future steps)",
+        )
     for d, cap in MAX_DIMS.items():
         if not 0 <= dims[d] <= cap:
             raise DataError(path, f"field 'means': {d}={dims[d]} is beyond the limit {cap}")

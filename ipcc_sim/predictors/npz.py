@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ipcc_sim.core.prediction import FIELDS, JointPrediction
+from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.predictions import read_prediction_arrays
 from ipcc_sim.errors import DataError, UserError
@@ -29,10 +29,11 @@ TRUTH = ("gt", "gt_valid", "agent_valid", "length", "width", "family", "object_t
 TRUTH_ATOL = 1e-3  # [m]
 
 
-def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
+def read_arrays(path: str | Path, expect: dict[str, int] | None = None) -> dict[str, np.ndarray]:
     """The known fields of a user's .npz, each size-checked before it is read (memory bombs are
-    refused, unknown members are an error naming them); DataError naming the file otherwise."""
-    return read_prediction_arrays(path, REQUIRED, unknown="error")
+    refused, unknown members are an error naming them, dims other than ``expect`` are refused
+    before anything is decompressed); DataError naming the file otherwise."""
+    return read_prediction_arrays(path, REQUIRED, unknown="error", expect=expect)
 
 
 def load_for_scenes(path: str | Path, scenes: Sequence[Scene]) -> JointPrediction:
@@ -44,49 +45,13 @@ def load_for_scenes(path: str | Path, scenes: Sequence[Scene]) -> JointPredictio
             distribution, a covariance that is not symmetric positive definite on the valid
             agents, or truth fields that disagree with the dataset.
     """
-    arrays = read_arrays(path)
-    missing = [k for k in REQUIRED if k not in arrays]
-    if missing:
-        raise DataError(path, f"missing field(s) {missing}; a predictions file needs {list(REQUIRED)}")
-    unknown = sorted(set(arrays) - set(FIELDS))
-    if unknown:
-        raise DataError(path, f"unknown field(s) {unknown}; known: {sorted(FIELDS)}")
-    order = _match_scenes(path, arrays["scenario_id"], scenes)  # file row of each scene
-    for name, arr in arrays.items():
-        if arr.ndim < 1 or arr.shape[0] != len(order):
-            dims = FIELDS[name][0]
-            raise DataError(
-                path, f"field {name!r}: expected {len(order)} scenes on axis 0 {dims}, got {arr.shape}"
-            )
-    arrays = {k: v[order] for k, v in arrays.items()}
     ordered = list(scenes)
     _, F = check_protocol(ordered)
     A = max(s.num_agents for s in ordered)
-    S = len(ordered)
-    means = arrays["means"]
-    if means.ndim != 5 or means.shape[0] != S:
-        raise DataError(path, f"field 'means': expected shape (S={S}, M, A={A}, F={F}, 2), got {means.shape}")
-    M = means.shape[1]
-    want = {
-        "means": (S, M, A, F, 2),
-        "cov": (S, M, F, 2 * A, 2 * A),
-        "probs": (S, M),
-        "yaw": (S, M, A, F),
-        "ipcc": (S, M, F, A, A),
-        "cov_raw": (S, M, F, 2 * A, 2 * A),
-    }
-    for name, shape in want.items():
-        if name in arrays:
-            arr = arrays[name]
-            if arr.shape != shape:
-                dims = FIELDS[name][0]
-                raise DataError(
-                    path,
-                    f"field {name!r}: expected shape {shape} {dims} for these scenes (A = most agents in a "
-                    f"scene, F = future steps), got {arr.shape}",
-                )
-            if arr.dtype.kind != "f":
-                raise DataError(path, f"field {name!r}: expected floats, got {arr.dtype}")
+    # every field's shape follows from S, M, A, F: checked on the headers, before any array is read
+    arrays = read_arrays(path, expect={"S": len(ordered), "A": A, "T": F})
+    order = _match_scenes(path, arrays["scenario_id"], ordered)  # file row of each scene
+    arrays = {k: v[order] for k, v in arrays.items()}
     fields = scene_fields(ordered, A)
     _check_truth(path, arrays, fields)
     _check_distribution(path, arrays, fields["agent_valid"], fields["scenario_id"])

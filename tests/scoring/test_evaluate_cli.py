@@ -11,6 +11,7 @@ import pytest
 
 from ipcc_sim.cli import main
 from ipcc_sim.data import DatasetWriter, read_scenes
+from ipcc_sim.errors import DataError
 
 
 @pytest.fixture
@@ -139,6 +140,37 @@ def test_bad_predictions_file_is_refused_naming_the_field(tmp_path, dataset, cap
     for word in words:
         assert word in cap.err, (word, cap.err)
     assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("dim", "change"),
+    [
+        ("A", {"means": lambda a: np.concatenate([a, a[:, :, :1]], 2), "cov": lambda c: _pad_agent(c)}),
+        ("S", {k: (lambda a: a[:-1]) for k in ("scenario_id", "means", "cov", "probs")}),
+    ],
+)
+def test_a_file_for_other_scenes_is_refused_on_its_headers_before_any_array_is_read(
+    tmp_path, dataset, dim, change, monkeypatch
+):
+    from ipcc_sim.data import predictions
+    from ipcc_sim.predictors.npz import load_for_scenes
+
+    d, w = dataset
+    path = _broken(tmp_path, w, **change)
+
+    def no_read(*args):
+        raise AssertionError("an array was read")
+
+    monkeypatch.setattr(predictions, "_read_array", no_read)
+    with pytest.raises(DataError, match=f"expected shape .* for the scored scenes \\({dim} differ"):
+        load_for_scenes(path, read_scenes(d))
+
+
+def _pad_agent(c):
+    """(S, M, F, 2A, 2A) -> (S, M, F, 2A + 2, 2A + 2): one more agent, an isolated unit variance."""
+    out = np.broadcast_to(np.eye(c.shape[-1] + 2), (*c.shape[:3], c.shape[-1] + 2, c.shape[-1] + 2)).copy()
+    out[..., : c.shape[-1], : c.shape[-1]] = c
+    return out
 
 
 def test_unwritable_output_is_refused_before_any_work(tmp_path, dataset, capsys):

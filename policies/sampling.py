@@ -22,7 +22,7 @@ from ipcc_sim.envs.ego import ACC_MAX
 from ipcc_sim.envs.observation import NEIGHBOUR_FEATURES
 from ipcc_sim.errors import UserError
 from ipcc_sim.gaussian.arrays import agent_block, agent_coords
-from ipcc_sim.gaussian.conditioning import SIGMA_PLAN, condition_on_plans
+from ipcc_sim.gaussian.conditioning import SIGMA_PLAN, condition_on_plans, shrink_cross
 from policies.base import Planner, make_action
 from policies.plans import JERK_MAX, EgoPlans, candidate_plans
 from policies.scoring import plan_collision_risk
@@ -30,6 +30,10 @@ from policies.scoring import plan_collision_risk
 #: Cost terms, named once: the weights' fields, the computation and ``last_info["cost_terms"]``.
 COST_TERMS = ("risk", "progress", "comfort")
 SOURCES = ("joint", "marginal")
+#: The ego's x, y in the joint over [ego; valid neighbours] that the conditional planner builds.
+EGO_COORDS = np.array([0, 1])
+#: Default ego–neighbour cross-covariance scale of the conditional planner (SamplingConfig.cross_scale).
+CROSS_SCALE = 1.0
 #: (plan, mode) pairs whose posterior weight is below this are not scored by the conditional planner.
 MODE_FLOOR = 1e-3
 
@@ -61,6 +65,8 @@ class SamplingConfig:
         source: ``joint`` (the predicted joint covariance) or ``marginal`` (its block diagonal).
         condition: condition the prediction on each candidate plan (else one shared sample set).
         sigma_plan: plan tolerance of the conditioning [m].
+        cross_scale: λ in [0, 1] multiplying the predicted ego–neighbour cross-covariance before
+            conditioning (``gaussian.conditioning.shrink_cross``; 1 = the predictor's own).
         horizon_steps: plan length (<= the prediction's F).
         margin: (length, width) safety inflation of the ego's box [m].
         discount: per-step weight of later collisions in the risk.
@@ -74,6 +80,7 @@ class SamplingConfig:
     source: str = "joint"
     condition: bool = False
     sigma_plan: float = SIGMA_PLAN  # [m]
+    cross_scale: float = CROSS_SCALE
     horizon_steps: int = 30
     margin: tuple[float, float] = (1.0, 0.4)  # [m]
     discount: float = 0.97
@@ -87,9 +94,29 @@ class SamplingConfig:
             raise UserError("sampling planner: need num_samples >= 1, horizon_steps >= 1 and accelerations")
         if self.sigma_plan <= 0 or self.jerk_max <= 0:
             raise UserError("sampling planner: sigma_plan and jerk_max must be > 0")
+        if not 0.0 <= self.cross_scale <= 1.0:
+            raise UserError(f"sampling planner: cross_scale must be in [0, 1], got {self.cross_scale}")
 
 
 assert tuple(f.name for f in fields(CostWeights)) == COST_TERMS
+
+
+def sampling_config(values: dict) -> SamplingConfig:
+    """A SamplingConfig from a dict of its fields (JSON-like: lists become tuples, ``weights`` a
+    dict of COST_TERMS); UserError naming an unknown field."""
+    known = {f.name for f in fields(SamplingConfig)}
+    bad = sorted(set(values) - known)
+    if bad:
+        raise UserError(f"sampling planner config: unknown field(s) {bad}; known: {sorted(known)}")
+    vals = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+    if isinstance(vals.get("weights"), dict):
+        unknown = sorted(set(vals["weights"]) - set(COST_TERMS))
+        if unknown:
+            raise UserError(
+                f"sampling planner config: unknown cost term(s) {unknown}; known: {list(COST_TERMS)}"
+            )
+        vals["weights"] = CostWeights(**vals["weights"])
+    return SamplingConfig(**vals)
 
 
 def plan_costs(
@@ -177,9 +204,11 @@ class SamplingPlanner(Planner):
         cov[..., 2:, 2:] = agent_block(obs["pred_cov"][modes, :F], idx)
         if cfg.source == "marginal":
             cov = marginal_blocks(cov)
+        elif cfg.cross_scale != 1.0:
+            cov = shrink_cross(cov, EGO_COORDS, cfg.cross_scale)
         plan_rel = plans.position - origin  # (C, F, 2)
         mean_o, cov_o, post = condition_on_plans(
-            mean, cov, probs[modes], plan_rel, np.array([0, 1]), cfg.sigma_plan
+            mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan
         )
         noise = np.zeros((K, Mp, F, 2 * n))
         if n:

@@ -38,6 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="none",
         help="interaction preset of the NPC drivers (docs/scenarios.md)",
     )
+    p.add_argument(
+        "--planner-config",
+        help="JSON object (or a .json file) of sampling-planner settings to override, "
+        "e.g. '{\"cross_scale\": 0.5}' (docs/closed_loop.md)",
+    )
     p.add_argument("--max-steps", type=int, default=250, help="episode length limit [steps of 0.1 s]")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--backend", choices=("local", "ray"), default="local", help="where workers run")
@@ -52,6 +57,25 @@ def _names(value: str, all_names, what: str) -> list[str]:
     if bad or not names:
         raise UserError(f"--{what}: unknown {bad or value!r}; choose from {list(all_names)} or 'all'")
     return names
+
+
+def _planner_config(value: str | None) -> dict:
+    import json
+
+    from ipcc_sim.config import load_json
+    from ipcc_sim.errors import UserError
+
+    if not value:
+        return {}
+    if not value.lstrip().startswith("{"):
+        return load_json(value, "planner config")
+    try:
+        cfg = json.loads(value)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--planner-config: not a JSON object ({exc})") from None
+    if not isinstance(cfg, dict):
+        raise UserError("--planner-config: expected a JSON object")
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(
             f"--seed: expected an integer or a comma list of integers, got {args.seed!r}"
         ) from None
+    planner_config = _planner_config(args.planner_config)
     if args.max_steps < 1:
         raise UserError("--max-steps must be >= 1")
     if args.video and not args.video.lower().endswith((".gif", ".mp4")):
@@ -79,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_sweep(
         families, planners, seeds, args.episodes, workers=args.workers, backend=args.backend,
         predictor=args.predictor, max_steps=args.max_steps, progress=args.progress,
-        interaction=args.interaction, out=args.out,
+        interaction=args.interaction, out=args.out, planner_config=planner_config,
     )  # fmt: skip
     for key, row in result["summary"].items():
         c, pr, rc = row["collision"], row["progress_m"], row["route_completion"]
@@ -99,8 +124,15 @@ def run(args: argparse.Namespace) -> int:
         frames: list = []
         run_episode(
             EpisodeSpec(
-                families[0], planners[0], seeds[0], 0, args.predictor, args.max_steps, args.interaction
-            ),
+                families[0],
+                planners[0],
+                seeds[0],
+                0,
+                args.predictor,
+                args.max_steps,
+                args.interaction,
+                planner_config,
+            ),  # fmt: skip
             frames,
         )
         write_video(frames, args.video)

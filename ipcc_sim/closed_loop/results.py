@@ -17,8 +17,11 @@ from pathlib import Path
 from ipcc_sim.errors import UserError
 
 #: Settings besides an episode's spec that decide its record: a file written under other values
-#: cannot be resumed from (``predictor_sha256``: the checkpoint file's bytes, None for cv/ca).
-RUN_KEYS = ("predictor", "predictor_sha256", "max_steps", "interaction")
+#: cannot be resumed from (``predictor_sha256``: the checkpoint file's bytes, None for cv/ca;
+#: ``planner_config``: the planners' SamplingConfig overrides), with the value a file written
+#: before a setting existed stands for.
+RUN_KEYS = {"predictor": None, "predictor_sha256": None, "max_steps": None, "interaction": "none",
+            "planner_config": {}}  # fmt: skip
 #: Least time between two partial saves of a running sweep [s] (the final save is always made).
 SAVE_EVERY_S = 10.0
 #: Fields every episode record has.
@@ -57,8 +60,8 @@ def load_records(path: str | Path, config: dict) -> list[dict]:
             f"{path}: exists but is not a closed-loop results file (no 'config' and 'episodes'); "
             "choose another --out"
         )
-    for key in RUN_KEYS:
-        have, want = res["config"].get(key), config[key]
+    for key, absent in RUN_KEYS.items():
+        have, want = res["config"].get(key, absent), config[key]
         if have != want:
             raise UserError(
                 f"{path}: written with {key}={have!r}, this run has {key}={want!r}; "

@@ -26,6 +26,7 @@ class EpisodeSpec:
     predictor: str = "cv"
     max_steps: int = 250
     interaction: str = "none"
+    planner_config: dict | None = None  # SamplingConfig overrides (policies.make_planner)
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -86,7 +87,7 @@ def run_episode(spec: EpisodeSpec, frames: list | None = None) -> dict:
     """
     from policies import make_planner
 
-    planner = make_planner(spec.planner)
+    planner = make_planner(spec.planner, spec.planner_config)
     predictor = planner.predictor or spec.predictor
     render = "rgb_array" if frames is not None else None
     env = make_env(spec.family, predictor, spec.max_steps, render, spec.interaction)
@@ -148,6 +149,7 @@ def run_sweep(
     progress: bool = False,
     interaction: str = "none",
     out: str | Path | None = None,
+    planner_config: dict | None = None,
 ) -> dict:
     """All episodes of families x planners x seeds x range(episodes); records and the aggregate.
 
@@ -155,22 +157,25 @@ def run_sweep(
     episode) alone and records are sorted). With ``out``, the results file is rewritten as
     episodes finish (``ipcc_sim.closed_loop.results``); if it already exists, its episodes are
     kept and only the missing ones run (UserError if it was written under other run settings).
+    ``planner_config``: SamplingConfig field overrides for every sampling planner and the oracle.
     """
-    from policies import PLANNERS
+    from policies import PLANNERS, make_planner
 
+    planner_config = dict(planner_config or {})
     for p in planners:
         if p not in PLANNERS:
             raise UserError(f"unknown policy {p!r}; choose one of {list(PLANNERS)}")
+        make_planner(p, planner_config)  # an unknown or invalid override fails here, before any episode
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     config = {"families": list(families), "planners": list(planners), "seeds": list(seeds),
               "episodes_per_seed": episodes, "predictor": predictor,
               "predictor_sha256": predictor_sha256(predictor), "max_steps": max_steps,
-              "interaction": interaction}  # fmt: skip
+              "interaction": interaction, "planner_config": planner_config}  # fmt: skip
     records = load_records(out, config) if out is not None and Path(out).exists() else []
     done = {record_key(r) for r in records}
     specs = [
-        EpisodeSpec(f, p, s, e, predictor, max_steps, interaction)
+        EpisodeSpec(f, p, s, e, predictor, max_steps, interaction, planner_config)
         for f in families
         for p in planners
         for s in seeds

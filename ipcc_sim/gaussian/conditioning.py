@@ -108,6 +108,43 @@ def conditional_gain(
     )
 
 
+def shrink_cross(cov: np.ndarray, ego: np.ndarray, scale: float) -> np.ndarray:
+    """``cov`` with its ego–others cross-covariance blocks Σ_eo, Σ_oe multiplied by ``scale``.
+
+    For scale λ in [0, 1] the result is λ Σ + (1 − λ) blockdiag(Σ_ee, Σ_oo), a convex combination
+    of positive semi-definite matrices, so it stays PSD: a shrinkage of the predicted dependence
+    between the ego and the others towards none (λ = 0: only the mode weights can still move).
+
+    Args:
+        cov: (..., D, D) joint covariances; ego: (E,) ego coordinate indices; scale: λ in [0, 1].
+
+    Returns:
+        (..., D, D) a new array (the input is not modified).
+
+    Raises:
+        UserError: scale outside [0, 1].
+    """
+    if not 0.0 <= scale <= 1.0:
+        raise UserError(f"conditioning: the cross-covariance scale must be in [0, 1], got {scale}")
+    cov = np.array(cov, np.float64)
+    D = cov.shape[-1]
+    is_ego = np.zeros(D, bool)
+    is_ego[np.asarray(ego, np.int64)] = True
+    cross = is_ego[:, None] != is_ego[None, :]  # (D, D) the Σ_eo and Σ_oe entries
+    cov[..., cross] *= scale
+    return cov
+
+
+def log_normal(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(x; mean, cov) over the broadcast batch [nats]; x, mean (..., D), cov (..., D, D) PD."""
+    r = np.asarray(x, np.float64) - np.asarray(mean, np.float64)
+    L = np.linalg.cholesky(np.asarray(cov, np.float64))
+    L = np.broadcast_to(L, r.shape[:-1] + L.shape[-2:])
+    z = _solve_lower(L, r)
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
+    return -0.5 * ((z * z).sum(-1) + logdet + r.shape[-1] * np.log(2.0 * np.pi))
+
+
 def mode_posterior(log_prior: np.ndarray, log_lik: np.ndarray) -> np.ndarray:
     """p(m | x_e) ∝ exp(log_prior_m + log_lik_m), normalised over the last axis in log space.
 

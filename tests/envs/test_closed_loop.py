@@ -277,3 +277,17 @@ def test_results_record_the_checkpoints_sha256():
         want = hashlib.sha256(fh.read()).hexdigest()
     assert predictor_sha256(f"checkpoint:{path}") == want
     assert predictor_sha256("cv") is None
+
+
+def test_cli_planner_config_is_recorded_and_bad_ones_are_refused(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    args = ["closed-loop", "--scenario", "follow", "--policy", "sampling-conditional", "--episodes", "1",
+            "--max-steps", "3", "--out", str(out)]  # fmt: skip
+    assert main([*args, "--planner-config", '{"cross_scale": 0.5}']) == 0
+    assert json.loads(out.read_text())["config"]["planner_config"] == {"cross_scale": 0.5}
+    # resuming under another planner config would mix two planners in one file
+    assert main([*args, "--planner-config", '{"cross_scale": 0.25}']) == 2
+    assert "planner_config" in capsys.readouterr().err
+    assert main([*args[:-1], str(tmp_path / "x.json"), "--planner-config", '{"cross_scal": 1}']) == 2
+    assert "unknown field" in capsys.readouterr().err
+    assert main([*args[:-1], str(tmp_path / "y.json"), "--planner-config", "{not json"]) == 2

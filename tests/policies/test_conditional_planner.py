@@ -113,3 +113,30 @@ def test_conditional_risk_skips_only_negligible_modes():
     assert want.max() > 0.05  # some plan meets the yielder
     np.testing.assert_allclose(got, want, atol=2 * MODE_FLOOR)
     assert (post < MODE_FLOOR).any()  # and some pairs were skipped
+
+
+def test_cross_scale_shrinks_how_far_the_plan_moves_the_yielder():
+    obs, plans = _obs(probs=(1.0, 0.0)), _plans([2.5])
+    speeds = {}
+    for lam in (0.0, 0.5, 1.0):
+        pl = SamplingPlanner(
+            SamplingConfig(condition=True, num_samples=2000, lane_changes=False, cross_scale=lam)
+        )
+        pl.reset(_view(), 0)
+        speeds[lam], _ = _yielder_speed(pl, obs, plans)
+    marg, _ = _yielder_speed(_planner("marginal"), obs, plans)
+    assert speeds[0.0] == pytest.approx(marg, abs=1e-9)  # no cross-covariance: the mode mean
+    assert speeds[1.0] < speeds[0.5] - 0.1 < speeds[0.0] - 0.2
+
+
+def test_planner_overrides_reach_the_config_and_unknown_fields_are_refused():
+    from ipcc_sim.errors import UserError
+    from policies import make_planner
+
+    pl = make_planner("sampling-conditional", {"cross_scale": 0.25, "accelerations": [-2.0, 0.0]})
+    assert pl.config.cross_scale == 0.25 and pl.config.accelerations == (-2.0, 0.0) and pl.config.condition
+    assert make_planner("oracle", {"cross_scale": 0.25}).config.num_samples == 1
+    with pytest.raises(UserError, match="unknown field.*cross_scal"):
+        make_planner("sampling-conditional", {"cross_scal": 0.5})
+    with pytest.raises(UserError, match=r"cross_scale must be in \[0, 1\]"):
+        make_planner("sampling-conditional", {"cross_scale": 2.0})

@@ -87,3 +87,53 @@ def test_zero_probability_modes_stay_zero_and_bad_inputs_are_refused():
         conditional_gain(means, cov, np.array([0, 4]))
     with pytest.raises(UserError, match="every mode"):
         condition_on_plans(means, cov, np.zeros(2), np.zeros((1, 1, 2)), EGO)
+
+
+def test_shrinking_the_cross_covariance_interpolates_towards_independence_and_stays_psd():
+    from ipcc_sim.gaussian.conditioning import shrink_cross
+
+    _, cov, _ = _two_agent_mixture()
+    block = cov.copy()
+    block[..., :2, 2:] = block[..., 2:, :2] = 0.0
+    for lam in (0.0, 0.3, 1.0):
+        got = shrink_cross(cov, EGO, lam)
+        np.testing.assert_allclose(got, lam * cov + (1 - lam) * block)
+        assert np.linalg.eigvalsh(got).min() > 0
+    assert shrink_cross(cov, EGO, 0.5) is not cov and cov[0, 0, 0, 2] == 1.2  # input untouched
+    with pytest.raises(UserError, match=r"\[0, 1\]"):
+        shrink_cross(cov, EGO, 1.5)
+
+
+def _correlated_futures(rho, K=4000, F=3, seed=0):
+    """K futures of two agents whose x at every step has correlation ``rho`` (unit variances)."""
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((K, F, 2))
+    xe, xo = np.zeros((K, F, 2)), np.zeros((K, F, 2))
+    xe[..., 0] = z[..., 0]
+    xo[..., 0] = rho * z[..., 0] + np.sqrt(1 - rho**2) * z[..., 1]
+    xe[..., 1], xo[..., 1] = rng.standard_normal((2, K, F))
+    return xe, xo
+
+
+def _one_mode(rho, F=3):
+    cov = np.broadcast_to(np.eye(4), (1, F, 4, 4)).copy()
+    cov[..., 0, 2] = cov[..., 2, 0] = rho
+    return np.zeros((1, F, 4)), cov, np.ones(1)
+
+
+def test_conditional_score_rewards_the_true_dependence_and_punishes_an_overconfident_one():
+    from ipcc_sim.closed_loop.conditioning_check import empirical_scores, pair_scores
+
+    xe, xo = _correlated_futures(rho=0.3)
+    scales = (0.0, 0.5, 1.0)
+    right = pair_scores(*_one_mode(0.3), xe, xo, scales, sigma_plan=1e-3)
+    strong = pair_scores(*_one_mode(0.95), xe, xo, scales, sigma_plan=1e-3)
+    nll = lambda s: {lam: s["nll"][lam].mean() for lam in scales}  # noqa: E731
+    r, w = nll(right), nll(strong)
+    assert r[1.0] < r[0.5] < r[0.0]  # the true cross-covariance helps, fully
+    assert w[0.5] < w[0.0] < w[1.0]  # an overconfident one hurts unless shrunk
+    assert right["prior"].mean() == pytest.approx(r[0.0])  # one mode: λ = 0 is the prior
+    # moving the mean more than the truth does: 0.95 vs 0.3 per metre of ego deviation
+    assert strong["shift"][1.0].mean() > 2.5 * right["shift"][1.0].mean()
+    emp = empirical_scores(xe, xo, scales)  # fitted on one half, scored on the other
+    assert emp["nll"][1.0].mean() < emp["nll"][0.0].mean()

@@ -113,9 +113,7 @@ def run(args: argparse.Namespace) -> int:
 
         pred = load_predictions(args.predictions)
     elif args.checkpoint:
-        import torch
-
-        from ipcc_sim.evaluate import predict_scenes
+        from ipcc_sim.predictors.checkpoint import predict_scenes
         from ipcc_sim.train.trainer import load_checkpoint, model_from_checkpoint
 
         try:
@@ -125,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(
                 f"{args.checkpoint}: cannot rebuild the model from this checkpoint ({first})"
             ) from None
-        torch.set_num_threads(cfg.num_threads)
+        # predict_scenes sets its own thread count for the forward passes (the training
+        # machine's cfg.num_threads says nothing about this one)
         pred = predict_scenes(model, scenes, args.batch_size, cfg.max_lanes, cfg.max_lane_points)
     mc = MCConfig(
         samples=args.mc_samples,

@@ -105,3 +105,16 @@ def test_analyze_defaults_to_the_test_split_and_names_split_all_when_it_is_empty
     assert f"no scenes in split {empty!r}" in err and "use --split all" in err
     if "test" not in present:  # the default is the test split, as in `evaluate`
         assert main(argv) == 2 and "no scenes in split 'test'" in capsys.readouterr().err
+
+
+def test_analyze_with_the_bundled_checkpoint_predicts_and_leaves_torch_threads_alone(dataset, tmp_path):
+    import torch
+
+    weights = __import__("ipcc_sim").__path__[0] + "/assets/weights/ipcc.pt"
+    threads = torch.get_num_threads()
+    out = tmp_path / "r"
+    argv = ["analyze", "--data", str(dataset), "--checkpoint", weights, "--out", str(out)]
+    assert main([*argv, "--split", "all", "--mc-scenes", "0", "--bootstrap", "20"]) == 0
+    rep = json.loads((out / "analysis.json").read_text())
+    assert rep["predictions"]["num_scenes"] == 2
+    assert torch.get_num_threads() == threads  # the card's num_threads (1) was left set process-wide

@@ -24,6 +24,7 @@ import torch
 from ipcc_sim.core.frames import SceneFrame, points_to_frame, scene_frame, vectors_to_frame, yaw_to_frame
 from ipcc_sim.core.futures import SceneFutures
 from ipcc_sim.core.scene import Scene
+from ipcc_sim.data.lane_paths import LANE_FEATURE_CHANNELS, lane_prior
 from ipcc_sim.errors import UserError
 
 #: Packed last axis of ``SceneBatch.history`` (trajdata-style named channels).
@@ -50,6 +51,11 @@ class SceneBatch:
         future_valid: (B, A, F) bool, ground truth available (and agent valid).
         future_prior: (B, A, F, 2) constant-velocity extrapolation from t=0 (a model may use
             it as a residual base).
+        lane_prior: (B, A, F, 2) the t=0 speed advanced along each agent's lane path, keeping
+            its lateral offset (``data.lane_paths``; the straight line where it has no lane).
+        lane_prior_heading: (B, A, F) direction of that path at each step [rad].
+        lane_features: (B, A, 4) channels ``LANE_FEATURE_CHANNELS``: lateral offset from the
+            path [m], sin/cos of the t=0 heading relative to it, 1.0 where on a lane.
         length, width: (B, A) [m] (1.0 for padding).
         lanes: (B, L, P, 2) lane centerline points (0 where invalid); L ≥ 1, P ≥ 1.
         lane_valid: (B, L, P) bool.
@@ -72,6 +78,9 @@ class SceneBatch:
     future: torch.Tensor
     future_valid: torch.Tensor
     future_prior: torch.Tensor
+    lane_prior: torch.Tensor
+    lane_prior_heading: torch.Tensor
+    lane_features: torch.Tensor
     length: torch.Tensor
     width: torch.Tensor
     lanes: torch.Tensor
@@ -185,6 +194,17 @@ def scene_to_arrays(
     v0 = np.where(agent_valid[:, None], vel[:, c], 0.0)
     prior = p0[:, None, :] + v0[:, None, :] * steps[None, :, None]  # (A, F, 2)
     lanes, lane_valid = _lanes_in_frame(scene, frame, max_lanes, max_lane_points)
+    lp_world, lp_heading, lane_feats = lane_prior(
+        scene.position[:, c],
+        scene.velocity[:, c],
+        scene.heading[:, c],
+        scene.lane[:, c],
+        agent_valid,
+        scene.lanes,
+        steps,
+    )
+    lp = np.where(agent_valid[:, None, None], points_to_frame(lp_world, frame), 0.0)
+    lp_heading = np.where(agent_valid[:, None], yaw_to_frame(lp_heading, frame), 0.0)
     return {
         "history": feats.astype(np.float32),
         "history_valid": hv,
@@ -195,6 +215,9 @@ def scene_to_arrays(
         "future": fut.astype(np.float32),
         "future_valid": fut_valid,
         "future_prior": np.where(agent_valid[:, None, None], prior, 0.0).astype(np.float32),
+        "lane_prior": lp.astype(np.float32),
+        "lane_prior_heading": lp_heading.astype(np.float32),
+        "lane_features": lane_feats.astype(np.float32),
         "length": scene.length.astype(np.float32),
         "width": scene.width.astype(np.float32),
         "lanes": lanes.astype(np.float32),
@@ -283,6 +306,9 @@ def collate_scenes(items: Sequence[dict[str, object]]) -> SceneBatch:
         future=pad("future", (A, F, 2), np.float32),
         future_valid=pad("future_valid", (A, F), bool),
         future_prior=pad("future_prior", (A, F, 2), np.float32),
+        lane_prior=pad("lane_prior", (A, F, 2), np.float32),
+        lane_prior_heading=pad("lane_prior_heading", (A, F), np.float32),
+        lane_features=pad("lane_features", (A, len(LANE_FEATURE_CHANNELS)), np.float32),
         length=pad("length", (A,), np.float32, fill=1.0),
         width=pad("width", (A,), np.float32, fill=1.0),
         lanes=pad("lanes", (L, P, 2), np.float32),

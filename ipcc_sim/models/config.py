@@ -11,6 +11,8 @@ from ipcc_sim.errors import UserError
 
 BACKBONES = ("autobots", "simple")
 HEADS = ("marginal", "ipcc", "ipcc_mlp", "ipcc_pd", "ipcc_lon", "cum")
+PRIORS = ("straight", "lane")
+OFFSET_FRAMES = ("scene", "agent")
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,17 @@ class ModelConfig:
             outputs), not on attention probabilities (see layers.MultiHeadAttention).
         num_modes: M.
         use_lanes: encode lane polylines and let decoder tokens attend to them.
-        cv_residual: predict means as a residual on the constant-velocity prior.
+        cv_residual: predict means as a residual on the constant-speed prior (``prior``);
+            False: on the t=0 position.
+        prior: the residual's base — ``straight`` (constant velocity on a straight line, the
+            default of every checkpoint before this field) or ``lane`` (the t=0 speed along the
+            agent's lane path, ``SceneBatch.lane_prior``).
+        offset_frame: frame of the predicted mean offsets — ``scene`` (default) or ``agent``:
+            (longitudinal, lateral) along the prior's direction at each step (the lane path's
+            tangent, or the t=0 heading for the straight prior).
+        agent_features: add agent-relative inputs to every history token: displacement and
+            velocity in the agent's t=0 heading frame, the lane features (lateral offset,
+            relative heading, on-lane flag) and the prior path 1, 2 and 3 s ahead in that frame.
         sigma_floor: minimum σ [m]; sigma = softplus(raw) + floor.
         rho_scale: ρxy = rho_scale · tanh(raw).
         reg: Tikhonov Δ_reg added to every joint covariance diagonal [m²].
@@ -53,6 +65,9 @@ class ModelConfig:
     num_modes: int = 6
     use_lanes: bool = True
     cv_residual: bool = True
+    prior: str = "straight"
+    offset_frame: str = "scene"
+    agent_features: bool = False
     sigma_floor: float = 0.01  # [m]
     rho_scale: float = 0.9
     reg: float = 1e-4  # [m²]
@@ -65,6 +80,10 @@ class ModelConfig:
             raise UserError(f"model.backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if self.head not in HEADS:
             raise UserError(f"model.head must be one of {HEADS}, got {self.head!r}")
+        if self.prior not in PRIORS:
+            raise UserError(f"model.prior must be one of {PRIORS}, got {self.prior!r}")
+        if self.offset_frame not in OFFSET_FRAMES:
+            raise UserError(f"model.offset_frame must be one of {OFFSET_FRAMES}, got {self.offset_frame!r}")
         if self.d_model % self.num_heads:
             raise UserError(f"model.d_model {self.d_model} must be divisible by num_heads {self.num_heads}")
         for name in (

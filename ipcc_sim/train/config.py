@@ -10,7 +10,7 @@ from typing import Any
 from ipcc_sim.config import from_dict, load_json
 from ipcc_sim.errors import UserError
 from ipcc_sim.models.config import ModelConfig
-from ipcc_sim.models.losses import LossWeights
+from ipcc_sim.models.losses import MODE_ASSIGNMENTS, LossWeights
 
 OPTIMIZERS = ("adam", "sgd")
 
@@ -31,6 +31,10 @@ class TrainConfig:
         grad_clip: max global gradient norm.
         seed: seeds parameters init, shuffling and dropout.
         kl_weight, entropy_weight, ade_fde_weight: loss term weights (NLL has weight 1).
+        mode_assignment: how a scene's evidence is shared among the joint modes — ``posterior``
+            (AutoBots: NLL weighted by the mode posterior; the default of every earlier run) or
+            ``wta`` (winner takes all: only the mode with the smallest joint ADE + FDE gets the
+            NLL, and the mode probabilities learn to pick it by cross-entropy).
         val_fraction: share of scenes held out for validation when no val split is given.
         num_threads: torch intra-op threads per process.
         max_lanes, max_lane_points: lane map truncation in the dataset.
@@ -50,6 +54,7 @@ class TrainConfig:
     kl_weight: float = 1.0
     entropy_weight: float = 0.0
     ade_fde_weight: float = 1.0
+    mode_assignment: str = "posterior"
     val_fraction: float = 0.1
     num_threads: int = 1
     max_lanes: int = 32
@@ -66,12 +71,21 @@ class TrainConfig:
             raise UserError(f"train.optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
         if not self.lr > 0 or not self.grad_clip > 0:
             raise UserError("train.lr and train.grad_clip must be > 0")
+        if self.mode_assignment not in MODE_ASSIGNMENTS:
+            raise UserError(
+                f"train.mode_assignment must be one of {MODE_ASSIGNMENTS}, got {self.mode_assignment!r}"
+            )
         if not 0 <= self.val_fraction < 1:
             raise UserError(f"train.val_fraction must be in [0, 1), got {self.val_fraction}")
 
     @property
     def loss_weights(self) -> LossWeights:
-        return LossWeights(kl=self.kl_weight, entropy=self.entropy_weight, ade_fde=self.ade_fde_weight)
+        return LossWeights(
+            kl=self.kl_weight,
+            entropy=self.entropy_weight,
+            ade_fde=self.ade_fde_weight,
+            assignment=self.mode_assignment,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

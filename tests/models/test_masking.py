@@ -21,6 +21,9 @@ def _pad_item(item: dict, extra: int, extra_lanes: int, rng: np.random.Generator
         "current_heading",
         "future",
         "future_prior",
+        "lane_prior",
+        "lane_prior_heading",
+        "lane_features",
     )
     for k in junk_keys:
         a = item[k]
@@ -42,8 +45,9 @@ def _pad_item(item: dict, extra: int, extra_lanes: int, rng: np.random.Generator
     return out
 
 
-def _cfg(backbone: str, head: str) -> ModelConfig:
+def _cfg(backbone: str, head: str, **extra: object) -> ModelConfig:
     return ModelConfig(
+        **extra,
         backbone=backbone,
         head=head,
         history_steps=4,
@@ -56,9 +60,16 @@ def _cfg(backbone: str, head: str) -> ModelConfig:
     )
 
 
-@pytest.mark.parametrize("backbone", ["autobots", "simple"])
-@pytest.mark.parametrize("head", HEADS)
-def test_padded_agents_do_not_change_real_agents_outputs(backbone, head, scenes_factory):
+#: The lane prior, agent-frame offsets and agent-relative features (ModelConfig fields).
+LANE_AGENT = {"prior": "lane", "offset_frame": "agent", "agent_features": True}
+
+
+@pytest.mark.parametrize(
+    ("backbone", "head", "extra"),
+    [(b, h, {}) for b in ("autobots", "simple") for h in HEADS]
+    + [(b, h, LANE_AGENT) for b in ("autobots", "simple") for h in ("marginal", "ipcc_pd")],
+)
+def test_padded_agents_do_not_change_real_agents_outputs(backbone, head, extra, scenes_factory):
     scenes = scenes_factory(2)  # 3 and 4 agents
     ds = SceneDataset(scenes)
     items = [ds[0], ds[1]]
@@ -67,7 +78,7 @@ def test_padded_agents_do_not_change_real_agents_outputs(backbone, head, scenes_
     padded = collate_scenes([_pad_item(it, 3, 2, rng) for it in items])
     A = plain.num_agents
     torch.manual_seed(0)
-    model = build_model(_cfg(backbone, head)).eval()
+    model = build_model(_cfg(backbone, head, **extra)).eval()
     with torch.no_grad():
         p1, p2 = model(plain), model(padded)
         l1 = multimode_loss(p1, plain.future, plain.future_valid, LossWeights(entropy=0.1))

@@ -24,7 +24,8 @@ import torch
 from torch import nn
 
 from ipcc_sim.data.torch_dataset import HISTORY_CHANNELS, HISTORY_SCALE
-from ipcc_sim.models.backbones.base import BackboneOutput, GaussianOutput, base_means
+from ipcc_sim.models.backbones.base import BackboneOutput, GaussianOutput, place_gaussian
+from ipcc_sim.models.backbones.features import AgentFeatureEmbedding
 from ipcc_sim.models.config import ModelConfig
 from ipcc_sim.models.layers import AttentionBlock, mlp
 
@@ -56,6 +57,8 @@ class AutoBotsBackbone(nn.Module):
         self.embed = nn.Linear(len(HISTORY_CHANNELS), d)
         # unit scale: the H steps must be told apart from the first layer on
         self.hist_time = nn.Parameter(torch.randn(cfg.history_steps, d))
+        if cfg.agent_features:
+            self.agent_feats = AgentFeatureEmbedding(d, cfg.prior)
 
         def blocks(n: int, cross: bool = False, with_ff: bool = True) -> nn.ModuleList:
             return nn.ModuleList(AttentionBlock(d, h, ff, p, cross=cross, ff=with_ff) for _ in range(n))
@@ -84,6 +87,8 @@ class AutoBotsBackbone(nn.Module):
         assert H == cfg.history_steps, f"history has {H} steps, model expects {cfg.history_steps}"
         assert batch.future_prior.shape[2] == Fs, "future steps differ from the model's"
         x = self.embed(hist * self.inv_scale) + self.hist_time  # (B, A, H, d)
+        if cfg.agent_features:
+            x = x + self.agent_feats(batch)
         x = x * hv[..., None]
         # ---------------------------------------------------------------- encoder
         for temporal, social in zip(self.enc_temporal, self.enc_social):
@@ -125,7 +130,7 @@ class AutoBotsBackbone(nn.Module):
         # use too; the (B, M, A, F) results are views (latent) or small copies (5 channels)
         latent_t = self.out_norm(y.view(B, M, Fs, A, d))  # (B, M, F, A, d)
         offset, scale, corr = (t.transpose(2, 3).contiguous() for t in self.gauss(latent_t))
-        means = base_means(batch, offset, cfg.cv_residual)
+        means, scale, corr = place_gaussian(batch, offset, scale, corr, cfg)
         return BackboneOutput(
             means=means,
             scale=scale,

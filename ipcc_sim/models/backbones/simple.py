@@ -10,7 +10,8 @@ import torch
 from torch import nn
 
 from ipcc_sim.data.torch_dataset import HISTORY_CHANNELS, HISTORY_SCALE
-from ipcc_sim.models.backbones.base import BackboneOutput, GaussianOutput, base_means
+from ipcc_sim.models.backbones.base import BackboneOutput, GaussianOutput, place_gaussian
+from ipcc_sim.models.backbones.features import AgentFeatureEmbedding
 from ipcc_sim.models.config import ModelConfig
 from ipcc_sim.models.layers import mlp
 
@@ -31,6 +32,8 @@ class SimpleBackbone(nn.Module):
         self.register_buffer("inv_scale", 1.0 / torch.tensor(HISTORY_SCALE), persistent=False)
         self.embed = nn.Linear(len(HISTORY_CHANNELS), d)
         self.gru = nn.GRU(d, d, batch_first=True)
+        if cfg.agent_features:
+            self.agent_feats = AgentFeatureEmbedding(d, cfg.prior)
         self.social = mlp(2 * d, d, d)
         if cfg.use_lanes:
             self.lane_point = mlp(2, d, d)
@@ -47,7 +50,10 @@ class SimpleBackbone(nn.Module):
         hist, hv, av = batch.history, batch.history_valid, batch.agent_valid
         B, A, H, _ = hist.shape
         d = cfg.d_model
-        x = self.embed(hist * self.inv_scale) * hv[..., None]  # (B, A, H, d)
+        x = self.embed(hist * self.inv_scale)  # (B, A, H, d)
+        if cfg.agent_features:
+            x = x + self.agent_feats(batch)
+        x = x * hv[..., None]
         _, h_n = self.gru(x.reshape(B * A, H, d))  # (B, A, H, d) -> (B*A, H, d); h_n (1, B*A, d)
         enc = h_n[0].view(B, A, d)
         scene = masked_mean(enc, av, dim=1)  # (B, d)
@@ -64,8 +70,9 @@ class SimpleBackbone(nn.Module):
         latent = self.norm(y + self.token(y))
         mode_logits = self.prob(scene[:, None, :] + self.mode_emb[None]).squeeze(-1)  # (B, M)
         offset, scale, corr = self.gauss(latent)
+        means, scale, corr = place_gaussian(batch, offset, scale, corr, cfg)
         return BackboneOutput(
-            means=base_means(batch, offset, cfg.cv_residual),
+            means=means,
             scale=scale,
             corr=corr,
             latent=latent,

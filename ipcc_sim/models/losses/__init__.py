@@ -1,5 +1,11 @@
 """Training losses."""
 
-from ipcc_sim.models.losses.multimode import LossOutput, LossWeights, multimode_loss, scene_log_likelihood
+from ipcc_sim.models.losses.multimode import (
+    MODE_ASSIGNMENTS,
+    LossOutput,
+    LossWeights,
+    multimode_loss,
+    scene_log_likelihood,
+)
 
-__all__ = ["LossOutput", "LossWeights", "multimode_loss", "scene_log_likelihood"]
+__all__ = ["MODE_ASSIGNMENTS", "LossOutput", "LossWeights", "multimode_loss", "scene_log_likelihood"]

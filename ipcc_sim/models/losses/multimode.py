@@ -4,7 +4,9 @@ For each scene b and mode m: ``ll[b, m] = Σ_t log N(F_t^valid; M_t^valid, Σ_t^
 joint density of the agents whose ground truth exists at step t (the exact marginal of Σ_t
 over them; padded/missing agents never enter). Then
 
-- posterior ``q(m) ∝ p(m)·exp(ll[m])``, computed without gradient;
+- posterior ``q(m) ∝ p(m)·exp(ll[m])``, computed without gradient; with the ``wta``
+  assignment instead the one-hot of the mode with the smallest joint ADE + FDE (winner takes
+  all: each scene trains one mode, so the modes cannot all sit on the mean);
 - NLL term ``−Σ_m q(m)·ll[m] / n`` with n the scene's valid agent-steps;
 - KL term ``KL(q ‖ p)`` (trains the mode probabilities towards the posterior);
 - entropy term: posterior-weighted mean differential entropy of the predicted per-agent
@@ -25,14 +27,18 @@ import torch
 from ipcc_sim.gaussian import masked_log_prob
 from ipcc_sim.models.heads.base import JointGaussian
 
+#: Ways to assign a scene to modes: the soft posterior (AutoBots) or winner takes all.
+MODE_ASSIGNMENTS = ("posterior", "wta")
+
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the loss terms (NLL has weight 1)."""
+    """Weights of the loss terms (NLL has weight 1) and the mode assignment (MODE_ASSIGNMENTS)."""
 
     kl: float = 1.0
     entropy: float = 0.0
     ade_fde: float = 1.0
+    assignment: str = "posterior"
 
 
 @dataclass
@@ -94,21 +100,24 @@ def multimode_loss(
     has = n_obs > 0
     w = has.to(ll.dtype) / has.sum().clamp_min(1)
     log_prior = pred.log_probs  # (B, M)
+    vm = valid[:, None].to(ll.dtype)  # (B, 1, A, F)
+    dist = (pred.means - future[:, None]).norm(dim=-1)  # (B, M, A, F)
+    ade = (dist * vm).sum((2, 3)) / n_obs.clamp_min(1)[:, None]  # (B, M)
+    vf = vm[..., -1]  # (B, 1, A)
+    fde = (dist[..., -1] * vf).sum(-1) / vf.sum(-1).clamp_min(1)  # (B, M)
+    best = (ade + fde).argmin(-1, keepdim=True)  # (B, 1)
+    adefde = (ade + fde).gather(-1, best).squeeze(-1)
     with torch.no_grad():
-        post = torch.softmax(log_prior + ll, dim=-1)  # (B, M)
+        if weights.assignment == "wta":
+            post = torch.zeros_like(ll).scatter_(-1, best, 1.0)  # (B, M) one-hot winner
+        else:
+            post = torch.softmax(log_prior + ll, dim=-1)  # (B, M)
     nll = -(post * ll).sum(-1) / n_obs.clamp_min(1)
     kl = (post * (torch.log(post.clamp_min(1e-12)) - log_prior)).sum(-1)
     # mean marginal entropy per agent-step: log(2πe) + log σx σy sqrt(1 − ρ²)
     s, r = pred.marginal_scale, pred.marginal_corr
     ent = 1 + math.log(2 * math.pi) + s.log().sum(-1) + 0.5 * torch.log1p(-r * r)  # (B, M, A, F)
-    vm = valid[:, None].to(ent.dtype)  # (B, 1, A, F)
     ent = ((ent * vm).sum((2, 3)) / n_obs.clamp_min(1)[:, None] * post).sum(-1)
-    dist = (pred.means - future[:, None]).norm(dim=-1)  # (B, M, A, F)
-    ade = (dist * vm).sum((2, 3)) / n_obs.clamp_min(1)[:, None]  # (B, M)
-    vf = vm[..., -1]  # (B, 1, A)
-    fde = (dist[..., -1] * vf).sum(-1) / vf.sum(-1).clamp_min(1)  # (B, M)
-    best = (ade + fde).argmin(-1, keepdim=True)
-    adefde = (ade + fde).gather(-1, best).squeeze(-1)
     per_scene = nll + weights.kl * kl + weights.entropy * ent + weights.ade_fde * adefde
     scene_mask = step_has[:, None, :].expand_as(not_pd)
     return LossOutput(

@@ -1,4 +1,9 @@
-"""The demo job: bundled small configs -> datasets -> inspect -> plots -> bundled models evaluated."""
+"""The demo job: bundled small configs -> datasets -> inspect -> plots -> bundled models evaluated.
+
+Besides one dataset per family, the demo generates a ``contested`` set (an interaction preset
+whose passing order is open at t = 0) with K ground-truth futures per scene and scores the
+bundled models beside constant velocity and the futures-oracle against those futures.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +17,8 @@ from ipcc_sim.errors import UserError
 
 #: Bundled checkpoints, in the order the comparison table lists them.
 BUNDLED_HEADS = ("marginal", "ipcc")
+#: Modes of the futures-oracle in the demo: it clusters half of the demo's few futures.
+DEMO_ORACLE_MODES = 2
 
 
 def bundled_config(family: str) -> dict:
@@ -54,11 +61,16 @@ def run_demo(
     seed: int,
     workers: int,
     evaluate: bool = True,
+    contested: str = "merge",
+    futures: int = 8,
 ) -> dict:
     """Generate, inspect and plot one small dataset per family; evaluate bundled models on them.
 
     Everything goes under ``out_dir``: ``data/<family>/`` (datasets, resumable), ``plots/`` (one
     scene per family with its labels), ``metrics/<head>_<family>.json`` and ``summary.json``.
+    With ``contested`` (a family; "" for none) also ``data/<family>_contested/`` with ``futures``
+    futures per scene, scored for cv, the futures-oracle and the bundled models
+    (``metrics/<predictor>_<family>_contested.json``, ``summary["contested"]``).
     """
     from ipcc_sim.data import DatasetReader, dataset_summary, read_scenes
     from ipcc_sim.data.plot import plot_scene
@@ -68,6 +80,10 @@ def run_demo(
         raise UserError(f"--scenes: expected a positive number of scenes, got {num_scenes}")
     if not families:
         raise UserError("--families: give at least one family")
+    if contested and futures < 2 * DEMO_ORACLE_MODES:
+        raise UserError(
+            f"--futures: the futures-oracle needs at least {2 * DEMO_ORACLE_MODES}, got {futures}"
+        )
     out = Path(out_dir)
     summary: dict = {"seed": seed, "scenes_per_family": num_scenes, "families": {}}
     print(f"[1/3] generating {num_scenes} scenes per family into {out / 'data'}")
@@ -84,6 +100,23 @@ def run_demo(
             progress=True,
         )
         summary["families"][family] = {"generation_seconds": round(report.seconds, 2)}
+    if contested:
+        report = generate_dataset(
+            contested,
+            num_scenes=num_scenes,
+            out_dir=out / "data" / f"{contested}_contested",
+            seed=seed,
+            workers=workers,
+            overrides={**bundled_config(contested), "interaction": "contested"},
+            scenes_per_shard=max(num_scenes // 4, 1),
+            progress=True,
+            future_samples=futures,
+        )
+        summary["contested"] = {
+            "family": contested,
+            "futures": futures,
+            "generation_seconds": round(report.seconds, 2),
+        }
 
     print("[2/3] inspecting and plotting")
     print(f"{'family':<13} {'scenes':>6} {'agents':>7} {'agent-steps':>11}   labels (per 100 agent-steps)")
@@ -108,6 +141,8 @@ def run_demo(
     elif checkpoints:
         summary["evaluation_split"] = "all"
         summary["evaluation"] = _evaluate(out, families, checkpoints)
+    if contested and evaluate:
+        summary["contested"]["scores"] = _evaluate_contested(out, contested, checkpoints)
     write_json_atomic(out / "summary.json", summary)
     print(f"summary: {out / 'summary.json'}")
     return summary
@@ -171,3 +206,47 @@ def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> d
                 rows[f"{family}/{name}"]["min_joint_fde_vs_marginal"] = r
                 print(f"    {name} vs marginal, minJointFDE {_relative(r)}")
     return rows
+
+
+def _evaluate_contested(out: Path, family: str, checkpoints: dict[str, Path]) -> dict:
+    """cv, futures-oracle and the bundled checkpoints scored against the contested set's futures."""
+    from ipcc_sim.evaluate import evaluate, load_scenes
+    from ipcc_sim.train.trainer import load_checkpoint
+
+    name = f"{family}_contested"
+    scenes, futures = load_scenes([out / "data" / name], "all")
+    specs = {"cv": "cv", "futures-oracle": "futures-oracle"}
+    for ck in checkpoints.values():  # rows named by head, as in the table above
+        specs[load_checkpoint(ck)["config"]["model"]["head"]] = f"checkpoint:{ck}"
+    print(
+        f"    {name}: {len(scenes)} scenes, {futures[0].num_samples if futures else 0} futures each; "
+        "scored against the futures (skill: 0 = cv, 1 = futures-oracle)"
+    )
+    cols = ("E[minJointFDE]", "NLL/agent-step", "FDE skill", "NLL skill")
+    print(f"    {'predictor':<15} " + " ".join(f"{c:>14}" for c in cols))
+    rows: dict = {}
+    for label, spec in specs.items():
+        m = evaluate(
+            spec,
+            scenes,
+            contained(out / "metrics", f"{label}_{name}.json"),
+            futures=futures,
+            dataset_id=f"demo/{name}",
+            split="all",
+            collisions=False,
+            oracle_modes=DEMO_ORACLE_MODES,
+        )
+        skill = m.get("skill") or {}
+        row = {
+            "futures_min_joint_fde": m.get("futures_min_joint_fde"),
+            "futures_nll_joint": m.get("futures_nll_joint"),
+            "skill_futures_min_joint_fde": skill.get("futures_min_joint_fde"),
+            "skill_futures_nll_joint": skill.get("futures_nll_joint"),
+        }
+        rows[label] = row
+        print(f"    {label:<15} " + " ".join(_cell(v) for v in row.values()))
+    return rows
+
+
+def _cell(v: float | None) -> str:
+    return f"{'n/a':>14}" if v is None else f"{v:>14.3f}"

@@ -8,8 +8,10 @@ Usage:
 For each training size n, the first n scenes of a seeded permutation of the ``train`` split are
 trained for ``--epochs`` epochs (``TrainConfig`` from ``--config`` with the ``--set`` overrides,
 ``KEY=JSON`` or ``model.KEY=JSON``) and scored after every epoch on the ``val`` split (at most
-``--val-scenes``). Windows of one episode stay in one split, so validation never sees a window
-of a training episode. The JSON holds the config, the constant-velocity and lane-prior
+``--val-scenes``): minJointADE/FDE and the mixture NLL per agent-step (``val_mixture_nll``,
+comparable across mode assignments), and at the end the mode diversity of the best epoch.
+Windows of one episode stay in one split, so validation never sees a window of a training
+episode. The JSON holds the config, the constant-velocity and lane-prior
 references on the same validation scenes (one mode) and, per n, every epoch's validation
 metrics and seconds; one file per variant, so A/B comparisons run the same data and epochs.
 """
@@ -30,7 +32,8 @@ from ipcc_sim.data.atomic import write_json_atomic
 from ipcc_sim.data.torch_dataset import SceneDataset, collate_scenes
 from ipcc_sim.models.config import ModelConfig
 from ipcc_sim.train import TrainConfig, load_config_file, train
-from ipcc_sim.train.trainer import batch_joint_errors
+from ipcc_sim.train.diagnostics import mode_diversity
+from ipcc_sim.train.trainer import batch_joint_errors, load_checkpoint, model_from_checkpoint
 
 
 def _override(cfg: TrainConfig, sets: list[str]) -> TrainConfig:
@@ -108,16 +111,29 @@ def main() -> None:
         t0 = time.perf_counter()
         res = train(cfg, subset, val, run, dataset_id=",".join(result["data"]), resume=False)
         epochs = [
-            {k: v for k, v in h.items() if k.startswith("val_") or k in ("epoch", "train_loss", "seconds")}
+            {
+                k: v
+                for k, v in h.items()
+                if k.startswith("val_") or k in ("epoch", "train_loss", "seconds", "cpu_seconds")
+            }
             for h in res.history
         ]
+        best, _ = model_from_checkpoint(load_checkpoint(run / "best.pt"))
         result["curves"].append(
-            {"train_scenes": n, "seconds": time.perf_counter() - t0, "run": str(run), "epochs": epochs}
+            {
+                "train_scenes": n,
+                "seconds": time.perf_counter() - t0,
+                "run": str(run),
+                "best_epoch": res.best_epoch,
+                "mode_diversity_best": mode_diversity(best, val),
+                "epochs": epochs,
+            }
         )
         last = epochs[-1]
         print(
             f"{args.label} n={n}: val minJointFDE {last['val_min_joint_fde']:.3f} m "
-            f"(cv {result['reference']['cv']['min_joint_fde']:.3f}), NLL {last['val_nll']:.3f}"
+            f"(cv {result['reference']['cv']['min_joint_fde']:.3f}), "
+            f"mixture NLL {last['val_mixture_nll']:.3f}"
         )
         write_json_atomic(Path(args.out), result)
 

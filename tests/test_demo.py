@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
 from ipcc_sim.cli import main
 
 
 def test_demo_generates_inspects_plots_and_evaluates_the_bundled_weights(tmp_path, capsys):
     out = tmp_path / "demo"
-    args = ["--scenes", "2", "--families", "merge", "--workers", "1"]
+    args = ["--scenes", "2", "--families", "merge", "--workers", "1", "--futures", "4"]
     rc = main(["demo", "--out", str(out), *args])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -25,6 +26,16 @@ def test_demo_generates_inspects_plots_and_evaluates_the_bundled_weights(tmp_pat
     for row in ev.values():
         assert row["min_joint_fde"] > 0 and row["min_joint_ade"] > 0
     assert (out / "predictions" / "ipcc_merge.npz").is_file()
+    # the contested set: the bundled models beside cv and the futures-oracle, scored on the futures
+    contested = summary["contested"]
+    assert contested["family"] == "merge" and contested["futures"] == 4
+    scores = contested["scores"]
+    assert set(scores) == {"cv", "futures-oracle", "marginal", "ipcc_pd"}
+    assert scores["cv"]["skill_futures_min_joint_fde"] == 0.0
+    assert scores["futures-oracle"]["skill_futures_min_joint_fde"] == 1.0
+    for row in scores.values():
+        assert row["futures_min_joint_fde"] > 0 and math.isfinite(row["futures_nll_joint"])
+    assert "futures-oracle" in printed and "merge_contested" in printed
 
 
 def test_demo_rejects_unknown_family(tmp_path, capsys):

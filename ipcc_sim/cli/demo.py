@@ -16,6 +16,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="generation worker processes")
     p.add_argument("--families", default="merge,intersection", help="comma-separated families")
     p.add_argument("--no-eval", action="store_true", help="skip evaluating the bundled checkpoints")
+    p.add_argument(
+        "--contested",
+        default="merge",
+        help="family of the contested set scored against its futures ('' for none; default merge)",
+    )
+    p.add_argument("--futures", type=int, default=8, help="futures per contested scene (default 8)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,5 +35,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         evaluate=not args.no_eval,
+        contested=args.contested.strip(),
+        futures=args.futures,
     )
     return 0

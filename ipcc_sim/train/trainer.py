@@ -329,13 +329,34 @@ def _train(
     )
 
 
+def mixture_nll(log_lik: torch.Tensor, log_probs: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
+    """Mixture NLL per valid agent-step, (B,) [nats]: −log Σ_m p_m exp(log_lik[m]) / n.
+
+    Comparable whatever the loss's mode assignment: the loss's ``nll`` term is the assigned
+    modes' NLL, which means different things under ``posterior`` and ``wta``.
+    log_lik, log_probs: (B, M).
+    """
+    n = (batch.future_valid & batch.agent_valid[..., None]).sum((1, 2)).clamp_min(1)
+    return -torch.logsumexp(log_probs + log_lik, -1) / n
+
+
 @torch.no_grad()
 def evaluate_loss(model: Predictor, ds: SceneDataset, cfg: TrainConfig) -> dict[str, float]:
-    """Validation loss and minJointADE/FDE (scene mean), sharded over ranks and all-reduced."""
+    """Validation loss, NLL term, mixture NLL and minJointADE/FDE (scene means), sharded over ranks."""
     rank, world = _dist_info()
     model.eval()
     idx = list(range(rank, len(ds), world))
-    tot = {"loss": 0.0, "nll": 0.0, "ade": 0.0, "fde": 0.0, "n": 0.0, "n_err": 0.0, "not_pd": 0.0, "cov": 0.0}
+    tot = {
+        "loss": 0.0,
+        "nll": 0.0,
+        "mix_nll": 0.0,
+        "ade": 0.0,
+        "fde": 0.0,
+        "n": 0.0,
+        "n_err": 0.0,
+        "not_pd": 0.0,
+        "cov": 0.0,
+    }
     for i in range(0, len(idx), cfg.batch_size):
         batch = collate_scenes([ds[j] for j in idx[i : i + cfg.batch_size]])
         pred = model(batch)
@@ -344,6 +365,7 @@ def evaluate_loss(model: Predictor, ds: SceneDataset, cfg: TrainConfig) -> dict[
         nb = float(ok.sum())
         tot["loss"] += float(lo.total) * nb
         tot["nll"] += float(lo.nll) * nb
+        tot["mix_nll"] += float(mixture_nll(lo.log_lik, pred.log_probs, batch)[ok].sum())
         tot["n"] += nb
         tot["ade"] += float(ade[ok].sum())
         tot["fde"] += float(fde[ok].sum())
@@ -355,6 +377,7 @@ def evaluate_loss(model: Predictor, ds: SceneDataset, cfg: TrainConfig) -> dict[
     return {
         "val_loss": r["loss"] / n,
         "val_nll": r["nll"] / n,
+        "val_mixture_nll": r["mix_nll"] / n,
         "val_min_joint_ade": r["ade"] / max(r["n_err"], 1),
         "val_min_joint_fde": r["fde"] / max(r["n_err"], 1),
         "val_not_pd_share": r["not_pd"] / max(r["cov"], 1),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -26,6 +27,8 @@ class JointGaussian:
         agent_valid: (B, A) bool.
         marginal_scale: (B, M, A, F, 2) backbone σ (for entropy terms).
         marginal_corr: (B, M, A, F) backbone ρxy.
+        repaired: (B, M, F) bool, covariances the head repaired itself (``ipcc``'s correlation
+            shrink; the loss counts them with its own fallbacks), else None.
     """
 
     means: torch.Tensor
@@ -36,6 +39,7 @@ class JointGaussian:
     marginal_scale: torch.Tensor
     marginal_corr: torch.Tensor
     ipcc: torch.Tensor | None = None
+    repaired: torch.Tensor | None = None
 
     @property
     def probs(self) -> torch.Tensor:
@@ -70,6 +74,14 @@ def heading_signs(yaw: torch.Tensor, zero_is_positive: bool = False) -> torch.Te
     return s
 
 
+class HeadCov(NamedTuple):
+    """What ``joint_cov`` returns: cov (B, M, F, 2A, 2A); ipcc (B, M, F, A, A); repaired (B, M, F) bool."""
+
+    cov: torch.Tensor
+    ipcc: torch.Tensor | None = None
+    repaired: torch.Tensor | None = None
+
+
 class JointHead(nn.Module):
     """Base class: subclasses implement ``joint_cov`` and may return an IPCC matrix."""
 
@@ -77,17 +89,15 @@ class JointHead(nn.Module):
         super().__init__()
         self.cfg = cfg
 
-    def joint_cov(
-        self, out: BackboneOutput, yaw: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:  # pragma: no cover - interface
-        """Return (cov (B, M, F, 2A, 2A), ipcc (B, M, F, A, A) or None)."""
+    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> HeadCov:  # pragma: no cover - interface
+        """The joint covariance (Δ_reg included) and, where the head has them, P_Δ and repair flags."""
         raise NotImplementedError
 
     def forward(self, out: BackboneOutput, batch: object) -> JointGaussian:
         yaw = approximate_yaw(
             out.means, batch.current_position, batch.current_heading, self.cfg.stationary_threshold
         )
-        cov, ipcc = self.joint_cov(out, yaw)
+        cov, ipcc, repaired = self.joint_cov(out, yaw)
         B, M, A, Fs, _ = out.means.shape
         assert cov.shape == (B, M, Fs, 2 * A, 2 * A), f"cov {tuple(cov.shape)} != {(B, M, Fs, 2 * A, 2 * A)}"
         # padded agents: identity blocks, uncorrelated with real ones (Cholesky-safe, loss-neutral)
@@ -107,4 +117,5 @@ class JointHead(nn.Module):
             marginal_scale=out.scale,
             marginal_corr=out.corr,
             ipcc=ipcc,
+            repaired=repaired,
         )

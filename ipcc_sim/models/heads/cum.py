@@ -19,7 +19,7 @@ from torch import nn
 from ipcc_sim.gaussian import block_diag
 from ipcc_sim.models.backbones.base import BackboneOutput
 from ipcc_sim.models.config import ModelConfig
-from ipcc_sim.models.heads.base import JointHead
+from ipcc_sim.models.heads.base import HeadCov, JointHead
 
 
 class CUMHead(JointHead):
@@ -31,7 +31,7 @@ class CUMHead(JointHead):
         nn.init.zeros_(self.q.bias)
         nn.init.normal_(self.q.weight, std=0.02)
 
-    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> tuple[torch.Tensor, None]:
+    def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> HeadCov:
         B, M, A, Fs, d = out.latent.shape
         lat = out.latent.transpose(2, 3)  # (B, M, A, F, d) -> (B, M, F, A, d)
         q = self.q(lat).view(B, M, Fs, A, 4, self.r)
@@ -62,4 +62,4 @@ class CUMHead(JointHead):
         cov = torch.cholesky_inverse(u)
         cov = 0.5 * (cov + cov.transpose(-1, -2))
         eye = torch.eye(2 * A, dtype=cov.dtype, device=cov.device)
-        return cov + self.cfg.reg * eye, None
+        return HeadCov(cov + self.cfg.reg * eye)

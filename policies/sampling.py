@@ -32,6 +32,8 @@ COST_TERMS = ("risk", "progress", "comfort")
 SOURCES = ("joint", "marginal")
 #: The ego's x, y in the joint over [ego; valid neighbours] that the conditional planner builds.
 EGO_COORDS = np.array([0, 1])
+#: Default evidence of a plan in the conditional planner's mode weights (SamplingConfig.evidence_steps).
+EVIDENCE_STEPS = None
 #: Default ego–neighbour cross-covariance scale of the conditional planner (SamplingConfig.cross_scale).
 CROSS_SCALE = 1.0
 #: (plan, mode) pairs whose posterior weight is below this are not scored by the conditional planner.
@@ -65,6 +67,8 @@ class SamplingConfig:
         source: ``joint`` (the predicted joint covariance) or ``marginal`` (its block diagonal).
         condition: condition the prediction on each candidate plan (else one shared sample set).
         sigma_plan: plan tolerance of the conditioning [m].
+        evidence_steps: how many independent observations a plan counts as in the mode weights
+            (None: each of its steps, ``gaussian.conditioning.condition_on_plans``).
         cross_scale: λ in [0, 1] multiplying the predicted ego–neighbour cross-covariance before
             conditioning (``gaussian.conditioning.shrink_cross``; 1 = the predictor's own).
         horizon_steps: plan length (<= the prediction's F).
@@ -80,6 +84,7 @@ class SamplingConfig:
     source: str = "joint"
     condition: bool = False
     sigma_plan: float = SIGMA_PLAN  # [m]
+    evidence_steps: float | None = EVIDENCE_STEPS
     cross_scale: float = CROSS_SCALE
     horizon_steps: int = 30
     margin: tuple[float, float] = (1.0, 0.4)  # [m]
@@ -94,6 +99,10 @@ class SamplingConfig:
             raise UserError("sampling planner: need num_samples >= 1, horizon_steps >= 1 and accelerations")
         if self.sigma_plan <= 0 or self.jerk_max <= 0:
             raise UserError("sampling planner: sigma_plan and jerk_max must be > 0")
+        if self.evidence_steps is not None and not self.evidence_steps > 0:
+            raise UserError(
+                f"sampling planner: evidence_steps must be > 0 or None, got {self.evidence_steps}"
+            )
         if not 0.0 <= self.cross_scale <= 1.0:
             raise UserError(f"sampling planner: cross_scale must be in [0, 1], got {self.cross_scale}")
 
@@ -208,7 +217,7 @@ class SamplingPlanner(Planner):
             cov = shrink_cross(cov, EGO_COORDS, cfg.cross_scale)
         plan_rel = plans.position - origin  # (C, F, 2)
         mean_o, cov_o, post = condition_on_plans(
-            mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan
+            mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan, cfg.evidence_steps
         )
         noise = np.zeros((K, Mp, F, 2 * n))
         if n:

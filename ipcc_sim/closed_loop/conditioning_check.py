@@ -49,6 +49,7 @@ def pair_scores(
     x_other: np.ndarray,
     scales=SCALES,
     sigma_plan: float = SIGMA_PLAN,
+    evidence_steps: float | None = None,
 ) -> dict:
     """Scores of one ordered pair's futures under its predicted mixture, conditioned on the ego's.
 
@@ -57,6 +58,7 @@ def pair_scores(
         probs: (M,) mode probabilities; x_ego, x_other: (K, F, 2) the two agents' true futures [m].
         scales: cross-covariance scales λ to score.
         sigma_plan: plan tolerance [m].
+        evidence_steps: how the mode weights count the F steps (``condition_on_plans``).
 
     Returns:
         ``{"prior": (K,) NLL, "nll": {λ: (K,)}, "shift": {λ: (K,)}}`` [nats per step], [m]:
@@ -72,7 +74,9 @@ def pair_scores(
         g = conditional_gain(means, shrink_cross(cov, EGO, lam), EGO, sigma_plan)  # batch (M, F)
         x = x_ego[:, None]  # (K, 1, F, 2) against the (M, F) batch
         mean_o = g.mean(x)  # (K, M, F, 2)
-        post = mode_posterior(log_p[None], g.log_likelihood(x).sum(-1))  # (K, M)
+        step_ll = g.log_likelihood(x)  # (K, M, F)
+        ll = step_ll.sum(-1) if evidence_steps is None else evidence_steps * step_ll.mean(-1)
+        post = mode_posterior(log_p[None], ll)  # (K, M)
         lp = log_normal(x_other[:, None], mean_o, g.cov[None]).sum(-1)  # (K, M)
         with np.errstate(divide="ignore"):
             out["nll"][lam] = -_logsumexp(np.log(post) + lp) / F
@@ -112,6 +116,10 @@ def conflicting_pairs(yield_to: np.ndarray) -> list[tuple[int, int]]:
     return [(int(i), int(j)) for i, j in zip(*np.nonzero(sym)) if i != j]
 
 
+#: How the model's mode weights count the plan's F steps: summed (None) or as one observation.
+EVIDENCE = {"model": None, "model_evidence_1": 1.0}
+
+
 def measure(scenes, futures, pred, scales=SCALES) -> dict:
     """Per direction-pair means over every conflicting pair of every scene (see module docstring).
 
@@ -120,13 +128,15 @@ def measure(scenes, futures, pred, scales=SCALES) -> dict:
         pred: the JointPrediction of ``scenes`` (same order).
 
     Returns:
-        ``{"pairs": n, "model": {...}, "empirical": {...}}`` with, for each, ``prior`` and per λ
-        ``nll`` (mean over pairs of the pair's mean over futures) and ``shift``; plus per λ
-        ``gain_vs_reweight``: the share of pairs whose conditioned NLL beats λ = 0.
+        ``{"pairs": n, kind: {...}}`` for kind ``model`` (mode weights from the steps summed),
+        ``model_evidence_1`` (the plan as one observation) and ``empirical``, each with
+        ``prior_nll`` and per λ ``nll`` (mean over pairs of the pair's mean over futures),
+        ``median_nll_gain_vs_reweight`` (median over pairs of NLL at λ = 0 minus NLL at λ) and
+        ``shift_m``.
     """
     from ipcc_sim.gaussian.arrays import agent_coords
 
-    rows = {"model": [], "empirical": []}
+    rows: dict[str, list] = {kind: [] for kind in (*EVIDENCE, "empirical")}
     for s, (scene, fut) in enumerate(zip(scenes, futures)):
         if fut is None:
             continue
@@ -139,12 +149,14 @@ def measure(scenes, futures, pred, scales=SCALES) -> dict:
             xi, xj = fut.position[ok, i], fut.position[ok, j]  # (K', F, 2)
             coords = agent_coords(np.array([i, j]))  # [i x, i y, j x, j y]
             means = np.concatenate([pred.means[s, :, i], pred.means[s, :, j]], axis=-1)  # (M, F, 4)
-            cov = pred.cov[s][..., coords[:, None], coords[None, :]]  # (M, F, 4, 4)
+            cov = pred.cov[s][..., coords[:, None], coords[None, :]].astype(np.float64)  # (M, F, 4, 4)
             keep = pred.probs[s] > 0
-            model = pair_scores(
-                means[keep], cov[keep].astype(np.float64), pred.probs[s][keep], xi, xj, scales
-            )
-            rows["model"].append(model)
+            for kind, evidence in EVIDENCE.items():
+                rows[kind].append(
+                    pair_scores(
+                        means[keep], cov[keep], pred.probs[s][keep], xi, xj, scales, SIGMA_PLAN, evidence
+                    )
+                )
             rows["empirical"].append(empirical_scores(xi, xj, scales))
     out: dict = {"pairs": len(rows["model"]), "scales": list(scales)}
     for kind, rs in rows.items():

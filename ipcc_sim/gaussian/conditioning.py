@@ -168,8 +168,16 @@ def condition_on_plans(
     plans: np.ndarray,
     ego: np.ndarray,
     sigma_plan: float = SIGMA_PLAN,
+    evidence_steps: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Condition a per-step joint Gaussian mixture on each of C candidate ego plans.
+
+    The mode weights take the plan's log likelihood summed over the T steps (``evidence_steps``
+    None: the steps as independent evidence) or its mean over the steps times ``evidence_steps``
+    (the plan counted as that many independent observations). The per-step covariances say
+    nothing about the coupling across steps; a planner that samples one standard normal per
+    future for all steps (``sample_futures(steps="shared")``) treats the steps as one
+    observation, and summing T of them makes the posterior T times too sharp.
 
     Args:
         means: (M, T, D) joint means per mode and step; cov: (M, T, D, D).
@@ -177,6 +185,7 @@ def condition_on_plans(
         plans: (C, T, E) ego coordinates per candidate and step.
         ego: (E,) ego coordinate indices in D.
         sigma_plan: plan tolerance [m].
+        evidence_steps: None, or the number of independent observations the plan counts as (> 0).
 
     Returns:
         mean_o (C, M, T, Do) conditional means of the other coordinates, cov_o (M, T, Do, Do)
@@ -192,10 +201,13 @@ def condition_on_plans(
         )
     if not np.any(probs > 0):
         raise UserError("conditioning: every mode probability is 0")
+    if evidence_steps is not None and not evidence_steps > 0:
+        raise UserError(f"conditioning: evidence_steps must be > 0 or None, got {evidence_steps}")
     g = conditional_gain(means, cov, ego, sigma_plan)  # batch (M, T)
     x = plans[:, None]  # (C, 1, T, E) -> broadcasts against (M, T)
     mean_o = g.mean(x)  # (C, M, T, Do)
-    log_lik = g.log_likelihood(x).sum(-1)  # (C, M): product over steps
+    step_ll = g.log_likelihood(x)  # (C, M, T)
+    log_lik = step_ll.sum(-1) if evidence_steps is None else evidence_steps * step_ll.mean(-1)  # (C, M)
     with np.errstate(divide="ignore"):
         log_prior = np.log(probs)
     return mean_o, g.cov, mode_posterior(log_prior[None], log_lik)

@@ -137,3 +137,19 @@ def test_conditional_score_rewards_the_true_dependence_and_punishes_an_overconfi
     assert strong["shift"][1.0].mean() > 2.5 * right["shift"][1.0].mean()
     emp = empirical_scores(xe, xo, scales)  # fitted on one half, scored on the other
     assert emp["nll"][1.0].mean() < emp["nll"][0.0].mean()
+
+
+def test_evidence_steps_counts_the_plan_as_that_many_observations():
+    means, cov, probs = _two_agent_mixture()
+    T = 5
+    means, cov = np.repeat(means, T, axis=1), np.repeat(cov, T, axis=1)  # the same step T times
+    plan = np.repeat(np.array([[[8.0, 0.2]]]), T, axis=1)  # (C=1, T, 2)
+    _, _, summed = condition_on_plans(means, cov, probs, plan, EGO)
+    _, _, same = condition_on_plans(means, cov, probs, plan, EGO, evidence_steps=T)
+    _, _, one = condition_on_plans(means[:, :1], cov[:, :1], probs, plan[:, :1], EGO)
+    _, _, as_one = condition_on_plans(means, cov, probs, plan, EGO, evidence_steps=1.0)
+    np.testing.assert_allclose(same, summed)
+    np.testing.assert_allclose(as_one, one)  # T identical steps as one observation: one step's weights
+    assert probs[0] < as_one[0, 0] < summed[0, 0]  # the same direction, less sharp
+    with pytest.raises(UserError, match="evidence_steps"):
+        condition_on_plans(means, cov, probs, plan, EGO, evidence_steps=0.0)

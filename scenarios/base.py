@@ -146,17 +146,18 @@ class ScenarioFamily:
 
     # ---------------------------------------------------------------- contested pair
     def schedule_contested(self, road, cfg: ScenarioConfig, rng: np.random.Generator, pair: list) -> None:
-        """Schedule two conflicting vehicles to enter just before the recording starts, timed to
-        reach their conflict point about together shortly after t=0 (preset ``contested``).
+        """Schedule conflicting vehicles to enter just before the recording starts, timed to
+        reach their conflict points about together shortly after t=0 (preset ``contested``).
 
         Called at the end of ``populate``. The warm-up is read from a copy of ``rng`` (it is drawn
         right after populate); all other draws come from the scene's own placement generator,
         so the rest of the scene is drawn as under the other presets. See :meth:`place_contested`.
 
         Args:
-            pair: two dicts with ``route`` (lane indices; the first is where it is placed),
-                ``s_conflict`` (distance of the conflict point along the route [m]), ``speed``
-                (road speed [m/s]) and ``movement``.
+            pair: one dict per vehicle with ``route`` (lane indices; the first is where it is
+                placed), ``s_conflict`` (distance of its conflict point along the route [m]),
+                ``speed`` (road speed [m/s]), ``movement`` and optionally ``courtesy`` (the
+                driver's courtesy probability, instead of the one from its politeness).
         """
         import copy
 
@@ -170,23 +171,20 @@ class ScenarioFamily:
         }
 
     def place_contested(self, road, cfg: ScenarioConfig, step: int) -> None:
-        """At the scheduled step, enter the pair: the first reaches its conflict point
-        ``U(contested_lead)`` after t=0, the other ``U(-spread, spread)`` later or earlier, both at
-        their desired speeds; traffic in their way is removed."""
+        """At the scheduled step, enter the contested vehicles at their desired speeds, each
+        where it reaches its conflict point at the time :meth:`contested_arrival` gives; traffic
+        in their way is removed."""
         plan = getattr(road, "contested", None)
         if plan is None or step != plan["step"]:
             return
         place = plan["rng"]
-        dt = 1.0 / cfg.sim_frequency
-        to_t0 = (cfg.protocol_spec.current_index * cfg.steps_per_record + 1) * dt  # [s] to t=0
-        lo, hi = cfg.drivers.contested_lead
-        first = to_t0 + float(place.uniform(lo, hi))
-        delta = float(place.uniform(-cfg.drivers.contested_spread, cfg.drivers.contested_spread))
+        arrival = self.contested_arrival(road, cfg, place, step)
         placed = []
-        for spec, t_arrive in zip(plan["pair"], (first + max(delta, 0.0), first + max(-delta, 0.0))):
+        for n, spec in enumerate(plan["pair"]):
             route = list(spec["route"])
             v = self.add_vehicle(road, cfg, place, route[0], 0.0, spec["speed"], route=route, clearance=-1e9)
             v.speed = v.desired_speed
+            t_arrive = arrival(n, v)
             s = max(spec["s_conflict"] - v.speed * t_arrive, 1.0)
             while len(route) > 1 and s > road.network.get_lane(route[0]).length:
                 s -= road.network.get_lane(route[0]).length
@@ -199,16 +197,31 @@ class ScenarioFamily:
             v.position = lane.position(s, 0.0)
             v.heading = lane.heading_at(s)
             v.movement = spec.get("movement")
+            if "courtesy" in spec and cfg.drivers.courtesy_gain > 0:
+                v.POLITENESS = spec["courtesy"] / cfg.drivers.courtesy_gain
             v.on_state_update()
             placed.append(v)
             keep = []
             for o in road.vehicles:
                 gap = np.linalg.norm(o.position - v.position)
                 same = o.lane_index[:2] in {r[:2] for r in spec["route"]}  # on its way
-                keep.append(o is v or gap >= (_free_road(v.speed) if same else 4.0 + o.LENGTH))
+                room = _free_road(v.speed) if same else 4.0 + o.LENGTH
+                keep.append(any(o is p for p in placed) or gap >= room)
             road.vehicles = [o for o, ok in zip(road.vehicles, keep) if ok]
         road.contested = None
         road.contested_ids = [int(v.track_id) for v in placed]  # for inspection and tests
+
+    def contested_arrival(self, road, cfg: ScenarioConfig, place: np.random.Generator, step: int):
+        """``arrival(n, vehicle)``: seconds from the placement state until contested vehicle n
+        reaches its conflict point. Default (the merge): the first ``U(contested_lead)`` after
+        t=0, the other ``U(-spread, spread)`` later or earlier (drawn here, before the vehicles)."""
+        dt = 1.0 / cfg.sim_frequency
+        to_t0 = (cfg.protocol_spec.current_index * cfg.steps_per_record + 1) * dt  # [s] to t=0
+        lo, hi = cfg.drivers.contested_lead
+        first = to_t0 + float(place.uniform(lo, hi))
+        delta = float(place.uniform(-cfg.drivers.contested_spread, cfg.drivers.contested_spread))
+        times = (first + max(delta, 0.0), first + max(-delta, 0.0))
+        return lambda n, vehicle: times[n]
 
     # ---------------------------------------------------------------- helpers
     def add_vehicle(
@@ -248,6 +261,11 @@ class ScenarioFamily:
         v.on_state_update()
         road.vehicles.append(v)
         return v
+
+
+#: Courtesy probability given to the placed higher-priority driver of a contested scene: a coin
+#: flip (from MOBIL politeness it is anywhere in [0, 1], and most scenes are one-sided) [-].
+CONTESTED_COURTESY = 0.5  # [-]
 
 
 def _free_road(speed: float) -> float:

@@ -12,19 +12,26 @@ start of its exit lane; approach k is approach 0 rotated by 90°·k around the c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from ipcc_sim.errors import UserError
-from scenarios.base import ScenarioConfig, ScenarioFamily, lane_speed_free
+from ipcc_sim.sim.drivers import DriverModelConfig
+from ipcc_sim.sim.road import CONFLICT_RADIUS
+from scenarios.base import CONTESTED_COURTESY, ScenarioConfig, ScenarioFamily, lane_speed_free
 
 LANE_WIDTH = 4.0  # [m]
 RIGHT_TURN_RADIUS = LANE_WIDTH + 5.0  # [m]
 OUTER = RIGHT_TURN_RADIUS + LANE_WIDTH / 2  # [m] distance from the centre to the box edge
 TURNS = {"left": 1, "straight": 2, "right": -1}  # destination = (k + offset) % 4
+#: Contested placement: margin [s] that keeps a placed vehicle's time to its stop point off the
+#: edges of the window in which exactly the first regulation tick after t = 0 decides it.
+CONTESTED_SLACK = 0.05  # [s]
+#: ... and it clears the box and this much of every approach before it (3 s at 11 m/s) [m].
+CONTESTED_CLEAR = 35.0  # [m]
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,10 @@ class IntersectionConfig(ScenarioConfig):
     arrival_rate: tuple[float, float] = (0.15, 0.35)  # [veh / s] per approach, drawn per scene
     turn_probabilities: tuple[float, float, float] = (0.3, 0.45, 0.25)  # left, straight, right
     map_radius: float = 80.0  # [m]
+    # Drivers decide 1.75 s before their stop point (2.5 s at the merge): at 8-12 m/s that still
+    # leaves time to stop at <= 5 m/s2, and a contested crossing decided after t = 0 then meets
+    # inside the 3 s horizon.
+    drivers: DriverModelConfig = field(default_factory=lambda: DriverModelConfig(decision_horizon=1.75))
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -124,22 +135,69 @@ class IntersectionFamily(ScenarioFamily):
             self._contested_pair(road, cfg, rng)
 
     def _contested_pair(self, road, cfg: IntersectionConfig, rng: np.random.Generator) -> None:
-        """A minor-road vehicle (straight or left) and a crossing major-road one (straight)."""
+        """Both minor-road vehicles and one major-road vehicle, all going straight: two crossing
+        pairs (the minor-road ones pass each other on parallel lanes)."""
         from ipcc_sim.sim.drivers import PLACEMENT
 
         pick = np.random.default_rng(np.random.SeedSequence([road.draws.seed, PLACEMENT, 1]))
-        k_minor = int(pick.choice([0, 2]))
         k_major = int(pick.choice([1, 3]))
-        turn = "straight" if pick.random() < 0.6 else "left"
-        pair = []
-        for k, t in ((k_minor, turn), (k_major, "straight")):
-            d = (k + TURNS[t]) % 4
+        net = road.network
+        straight = {k: net.get_lane((f"ir{k}", f"il{(k + 2) % 4}", 0)) for k in (0, 2, k_major)}
+        group = []
+        for k in (0, 2, k_major):
+            others = (k_major,) if k % 2 == 0 else (0, 2)
+            # first crossing with another placed vehicle's lane, along the route [m]
+            s_cross = min(_crossing(straight[k], straight[o]) for o in others)
+            d = (k + 2) % 4
             route = [(f"o{k}", f"ir{k}", 0), (f"ir{k}", f"il{d}", 0), (f"il{d}", f"o{d}", 0)]
-            movement = ("through" if t == "straight" else "left") if k % 2 == 0 else None
-            s_conflict = cfg.access_length + OUTER  # about the centre of the box [m]
-            pair.append({"s_conflict": s_conflict, "speed": road.scene_speed, "route": route,
-                         "movement": movement})  # fmt: skip
-        self.schedule_contested(road, cfg, rng, pair)
+            spec = {"s_conflict": cfg.access_length + s_cross, "speed": road.scene_speed, "route": route}
+            extra = {"movement": "through"} if k % 2 == 0 else {"courtesy": CONTESTED_COURTESY}
+            group.append({**spec, **extra})
+        self.schedule_contested(road, cfg, rng, group)
+
+    def place_contested(self, road, cfg: IntersectionConfig, step: int) -> None:
+        """The base placement, then the box and the last CONTESTED_CLEAR of every approach are
+        cleared of other traffic (before the recording starts): a vehicle waiting in the box or
+        turning out of it ahead of a placed one was its IDM leader and stopped it before the
+        decision, and the placed vehicles are to decide among themselves."""
+        super().place_contested(road, cfg, step)
+        placed = getattr(road, "contested_ids", None)
+        if road.contested is not None or not placed or getattr(road, "contested_cleared", False):
+            return
+        road.contested_cleared = True
+
+        def in_the_way(v) -> bool:
+            _from, _to, _ = v.lane_index
+            if _from.startswith("ir"):
+                return True  # in the box
+            s = v.lane.local_coordinates(v.position)[0]
+            return _from.startswith("o") and s > cfg.access_length - CONTESTED_CLEAR
+
+        road.vehicles = [v for v in road.vehicles if int(v.track_id) in placed or not in_the_way(v)]
+
+    def contested_arrival(self, road, cfg: IntersectionConfig, place: np.random.Generator, step: int):
+        """Each placed vehicle reaches its first crossing so that, at the first regulation tick at
+        or after t=0, it is U(h - 0.45, h - 0.27) s (h = ``decision_horizon``) from where it would
+        stop for the crossing vehicle (``stop_margin`` before the 3 m conflict zone), at its
+        desired speed. So the tick before t=0 (0.5 s earlier) finds every pair outside the
+        horizon even when the 0.25 s path steps of the conflict search place the zone late, the
+        tick after t=0 decides it afresh in every future, and everyone can still stop then
+        (<= 1.2 s to the stop at <= 12 m/s needs <= 5 m/s2). Crossing at full speed, the vehicles
+        meet about 1.8-2.9 s after t=0: inside the horizon."""
+        dt = 1.0 / cfg.sim_frequency
+        period = max(int(round(1.0 / dt / road.REGULATION_FREQUENCY)), 1)
+        step0 = step + 1 + cfg.protocol_spec.current_index * cfg.steps_per_record  # steps at t=0
+        tick = step0 + (-(step0 + 1)) % period  # decides on the state after `tick` steps
+        to_tick = (tick - step) * dt  # [s] from the placement state
+        h = cfg.drivers.decision_horizon
+        tick_period, path_step = 1.0 / road.REGULATION_FREQUENCY, road.conflict_step  # [s]
+        lo, hi = h - tick_period + CONTESTED_SLACK, h - path_step - CONTESTED_SLACK / 2
+
+        def arrival(n: int, vehicle) -> float:
+            to_stop = CONFLICT_RADIUS + cfg.drivers.stop_margin + vehicle.LENGTH / 2  # [m] stop -> crossing
+            return to_tick + float(place.uniform(lo, hi)) + to_stop / max(vehicle.speed, 0.1)
+
+        return arrival
 
     def spawn(self, road, cfg: IntersectionConfig, rng: np.random.Generator, step: int) -> None:
         """Poisson arrivals, decided once per second per approach."""
@@ -176,3 +234,12 @@ class IntersectionFamily(ScenarioFamily):
 
     def focus(self, cfg: IntersectionConfig, positions_t0: np.ndarray) -> np.ndarray:
         return np.zeros(2)
+
+
+def _crossing(lane_a, lane_b, step: float = 0.1) -> float:
+    """Longitudinal position [m] on ``lane_a`` where its centre line comes closest to ``lane_b``'s."""
+    s = np.arange(0.0, lane_a.length, step)
+    pa = np.array([lane_a.position(x, 0.0) for x in s])  # (S, 2)
+    pb = np.array([lane_b.position(x, 0.0) for x in np.arange(0.0, lane_b.length, step)])
+    d = np.linalg.norm(pa[:, None] - pb[None], axis=-1).min(axis=1)
+    return float(s[int(d.argmin())])

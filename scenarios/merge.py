@@ -23,7 +23,7 @@ from highway_env.road.lane import LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from ipcc_sim.sim.road import CONFLICT_RADIUS
-from scenarios.base import ScenarioConfig, ScenarioFamily, lane_speed_free
+from scenarios.base import CONTESTED_COURTESY, ScenarioConfig, ScenarioFamily, lane_speed_free
 
 LANE_WIDTH = 4.0  # [m]
 #: Ramp vehicles that give way stop with their front where the ramp's centre line is still this
@@ -140,7 +140,7 @@ class MergeFamily(ScenarioFamily):
             pair = [
                 {"s_conflict": meet_x, "speed": ramp_speed, "route": route, "movement": "merge"},
                 {"s_conflict": meet_x - x_a, "speed": main_speed, "movement": None,
-                 "route": [("a", "b", right), ("b", "c", right)]},
+                 "courtesy": CONTESTED_COURTESY, "route": [("a", "b", right), ("b", "c", right)]},
             ]  # fmt: skip
             self.schedule_contested(road, cfg, rng, pair)
 

@@ -19,8 +19,11 @@ from ipcc_sim.parallel import BACKENDS, parallel_map
 
 DEFAULT_SCENES_PER_SHARD = 50
 #: Bumped when the simulator's output changes for the same config and seed (2: merge stop line,
-#: stochastic presets, windows); part of a dataset's identity, so a resume never mixes versions.
-SIMULATOR_VERSION = 2
+#: stochastic presets, windows; 3: moderate/contested only: yielders stop before their own first
+#: point in the conflict zone, courtesy drawn per driver, the intersection's 1.75 s decision
+#: horizon and three-vehicle contested crossing); part of a dataset's identity, so a resume never
+#: mixes versions.
+SIMULATOR_VERSION = 3
 
 
 @dataclass(frozen=True)

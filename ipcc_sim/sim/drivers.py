@@ -5,10 +5,13 @@ Every random draw of a scene comes from a generator derived from the scene seed 
 recorded t = 0 state can redraw them and the result does not depend on evaluation order:
 
 * OU acceleration noise of vehicle ``track_id``: ``SeedSequence([seed, NOISE, stream, track_id])``.
-* the per-decision draws of a (lower-priority, higher-priority) pair ``(m, M)``:
-  ``SeedSequence([seed, DECISION, stream, m, M])`` — the critical gap t_c and the courtesy
-  uniform of that decision. The same pair re-decided at a later regulation tick keeps its
-  draws (a driver does not re-roll his critical gap every half second).
+* the critical gap t_c of a (lower-priority, higher-priority) pair ``(m, M)``:
+  ``SeedSequence([seed, DECISION, stream, m, M])``. The same pair re-decided at a later
+  regulation tick keeps its draw (a driver does not re-roll his critical gap every half second).
+* the courtesy uniform of higher-priority driver ``M``: ``SeedSequence([seed, COURTESY, stream,
+  M])``, one per driver and stream: a driver who opens the gap in a future opens it for every
+  vehicle waiting for him then (several minor-road vehicles facing one major-road driver go or
+  wait together instead of by separate coins).
 
 Stream 0 is the history (warm-up and the steps up to t = 0); stream ``1 + k`` is future sample
 k, and the recorded future is sample 0. Values and sources: docs/scenarios.md.
@@ -30,7 +33,7 @@ PRESETS: dict[str, dict[str, bool]] = {
     "contested": {"noise": True, "gap_acceptance": True, "contested": True},
 }
 #: Seed-sequence tags of the draw kinds.
-NOISE, DECISION, PLACEMENT = 1, 2, 3
+NOISE, DECISION, PLACEMENT, COURTESY = 1, 2, 3, 4
 #: Style factors on the critical gap median (aggressive drivers accept shorter gaps).
 STYLE_GAP_FACTOR = {"normal": 1.0, "aggressive": 0.8, "defensive": 1.2}
 
@@ -135,7 +138,7 @@ class DriverDraws:
         self.stochastic = stochastic
         # OU discretisation over one simulator step (fixed for these draws)
         self.ou_decay, self.ou_kick = ou_coefficients(model.ou_sigma, model.ou_tau, self.dt)
-        self._decisions: dict[tuple[int, int], tuple[float, float]] = {}
+        self._decisions: dict[tuple[int, ...], float] = {}
 
     def with_stream(self, stream: int) -> DriverDraws:
         """The same model and seed, drawing from another stream (a fresh future)."""
@@ -147,26 +150,26 @@ class DriverDraws:
         """The OU noise generator of a vehicle in this stream."""
         return np.random.default_rng(np.random.SeedSequence([self.seed, NOISE, self.stream, int(track_id)]))
 
-    def decision(self, minor_id: int, major_id: int) -> tuple[float, float]:
-        """(standard normal z of the critical gap, courtesy uniform u) of the pair's decision."""
-        if not self.stochastic:
-            return 0.0, 1.0  # median critical gap, never courteous
-        key = (int(minor_id), int(major_id))
+    def _draw(self, key: tuple[int, ...], normal: bool) -> float:
+        """The memoised draw of ``key`` (tag first) in this stream."""
         hit = self._decisions.get(key)
         if hit is None:
-            rng = np.random.default_rng(np.random.SeedSequence([self.seed, DECISION, self.stream, *key]))
-            hit = (float(rng.standard_normal()), float(rng.random()))
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, key[0], self.stream, *key[1:]]))
+            hit = float(rng.standard_normal() if normal else rng.random())
             self._decisions[key] = hit
         return hit
 
     def critical_gap(self, minor_id: int, major_id: int, movement: str, style: str) -> float:
-        """t_c [s] of this decision: log-normal around the movement's median for the style."""
-        z, _ = self.decision(minor_id, major_id)
+        """t_c [s] of this decision: log-normal around the movement's median for the style
+        (the median itself when the draws are not stochastic)."""
+        z = self._draw((DECISION, int(minor_id), int(major_id)), True) if self.stochastic else 0.0
         return self.model.median_gap(movement, style) * float(np.exp(self.model.critical_gap_log_sd * z))
 
-    def courteous(self, minor_id: int, major_id: int, politeness: float) -> bool:
-        """Does the higher-priority driver open a gap in this decision?"""
-        _, u = self.decision(minor_id, major_id)
+    def courteous(self, major_id: int, politeness: float) -> bool:
+        """Does the higher-priority driver open gaps in this stream? (never when not stochastic)"""
+        if not self.stochastic:
+            return False
+        u = self._draw((COURTESY, int(major_id)), False)
         return u < min(1.0, self.model.courtesy_gain * max(politeness, 0.0))
 
 

@@ -281,15 +281,19 @@ class LabelledRoad(RegulatedRoad):
             kb = int(np.flatnonzero(near[a, b, ka])[0])  # major's first point near it
             if kb == 0 and abs(_wrap(minor.heading - major.heading)) < SAME_DIRECTION and ka > 0:
                 continue  # the major one is ahead on the minor's path: car following, IDM's business
+            # The major's own first point in the zone: a curved minor path (a left turn) sweeps
+            # past points of the major's path that come before the one near the minor's entry,
+            # and a major that stopped short of only that one stood in the sweep and was hit.
+            kz = int(np.flatnonzero(near[a, b].any(axis=0))[0])
             line = self.stop_line_distance(minor)
             if line is None:
                 line = float(dist[a, ka]) - margin - minor.LENGTH / 2
-            major_stop = float(dist[b, kb]) - margin - major.LENGTH / 2
+            major_stop = float(dist[b, kz]) - margin - major.LENGTH / 2
             if not self._can_stop_at_line(minor, line):
                 if not isinstance(major, MDPVehicle):  # committed minor: the major one gives way
                     self._give_way(major, minor, major_stop if _can_stop(major, major_stop) else None)
                 continue
-            t_major = float(dist[b, kb]) / max(major.speed, ETA_MIN_SPEED)  # [s] to the conflict zone
+            t_major = float(dist[b, kz]) / max(major.speed, ETA_MIN_SPEED)  # [s] to the conflict zone
             t_minor = max(line, 0.0) / max(minor.speed, PATH_MIN_SPEED)  # [s] to its stop line
             if min(t_major, t_minor) > draws.model.decision_horizon:
                 continue  # not decided yet
@@ -303,7 +307,7 @@ class LabelledRoad(RegulatedRoad):
             politeness = float(getattr(major, "POLITENESS", 0.0))
             if (
                 not isinstance(major, MDPVehicle)
-                and draws.courteous(mid, Mid, politeness)
+                and draws.courteous(Mid, politeness)
                 and _can_stop(major, major_stop, COURTESY_DECEL)
             ):
                 self._give_way(major, minor, major_stop)

@@ -122,3 +122,67 @@ def test_merge_contested_ramp_vehicle_can_still_stop_at_t0():
         line = road.stop_line_distance(ramp)
         assert line is not None, "the ramp vehicle is still before its line at t=0"
         assert ramp.is_yielding or line >= ramp.speed**2 / (2 * COMMIT_DECEL), f"scene {i}: committed at t=0"
+
+
+def _contested_group(fam, cfg, scene) -> list[int]:
+    """Agent indices of the vehicles the contested placement entered."""
+    road, _, _ = t0_state(fam, cfg, scene)
+    ids = list(scene.track_ids)
+    return [ids.index(t) for t in road.contested_ids if t in ids]
+
+
+def test_intersection_contested_futures_contain_both_passing_orders():
+    """Both minor-road vehicles cross the major-road one's lane; the crossing is decided after
+    t=0 with fresh draws in each future, so both passing orders occur across the futures."""
+    from ipcc_sim.analysis.interaction import passing_order, paths_from_t0
+
+    fam, cfg = get_family("intersection"), make_config("intersection", {**FAST, "interaction": "contested"})
+    both = 0
+    for i in range(3):
+        [(scene, fut)] = simulate_episode(fam, cfg, 7, i, future_samples=12)
+        group = _contested_group(fam, cfg, scene)
+        assert len(group) == 3, "two minor-road vehicles and one major-road vehicle"
+        major = group[-1]
+        order = passing_order(paths_from_t0(scene, fut), np.array(group[:2]), np.array([major, major]))
+        both += int(((order == 1).any(0) & (order == -1).any(0)).sum())
+    assert both >= 3, f"only {both} of 6 crossing pairs were passed in both orders"
+
+
+def test_intersection_contested_group_is_undecided_at_t0():
+    """No placed vehicle yields to another placed one before t=0: the history's regulation ticks
+    find every crossing outside the decision horizon."""
+    fam, cfg = get_family("intersection"), make_config("intersection", {**FAST, "interaction": "contested"})
+    for i in range(4):
+        scene = simulate_scene(fam, cfg, 7, i)
+        g = np.array(_contested_group(fam, cfg, scene))
+        H = scene.protocol.history_steps
+        assert not scene.yield_to[np.ix_(g, g, np.arange(H))].any(), f"scene {i}: decided before t=0"
+        assert scene.yield_to[np.ix_(g, g)].any(), f"scene {i}: the group never interacts"
+
+
+def test_a_courteous_major_stops_outside_a_left_turners_sweep():
+    """A major-road driver who opens the gap for a minor-road left turner stops before its own
+    first point in the conflict zone. It used to stop short of the point nearest the turner's
+    entry into the zone only, which lay inside the arc the turner then swept (a collision in
+    intersection moderate futures)."""
+    from ipcc_sim.sim.road import CONFLICT_RADIUS
+    from ipcc_sim.sim.simulate import driver_draws
+
+    fam, cfg = get_family("intersection"), make_config("intersection", {"interaction": "moderate"})
+    rng = np.random.default_rng(0)
+    road = fam.make_road(cfg, rng)
+    road.draws = driver_draws(fam, cfg, 1, 0)
+    L = cfg.access_length
+    route = [("o3", "ir3", 0), ("ir3", "il1", 0), ("il1", "o1", 0)]
+    major = fam.add_vehicle(road, cfg, rng, route[0], L - 8.0, 9.0, route=route)
+    turn = [("o2", "ir2", 0), ("ir2", "il3", 0), ("il3", "o3", 0)]
+    minor = fam.add_vehicle(road, cfg, rng, turn[0], L - 6.0, 9.0, route=turn)
+    minor.movement, major.POLITENESS = "left", 1.0  # courteous for sure
+    for v, speed in ((major, 8.0), (minor, 6.0)):
+        v.speed = speed
+    road.enforce_road_rules()
+    assert major.is_yielding and not minor.is_yielding, "the major-road driver opens the gap"
+    s_front = major.lane.local_coordinates(major.position)[0] + major.LENGTH / 2 + major.stop_distance
+    centre = major.lane.position(s_front - major.LENGTH / 2, 0.0)
+    sweep, _ = road._path(minor)  # (K, 2) where the turner goes
+    assert np.linalg.norm(sweep - centre, axis=1).min() > CONFLICT_RADIUS

@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_model.py            # full run (a few minutes on 1 thread)
     .venv/bin/python benchmarks/bench_model.py --quick    # fewer repeats, A in {4, 16}
+    .venv/bin/python benchmarks/bench_model.py --sections train --agents 16 --rows ipcc,ipcc_shrink
 
 Every measurement runs in its own fresh subprocess with ``torch.set_num_threads(1)`` so that
 peak memory is that process's high-water mark (``ru_maxrss``) minus its resident size just
@@ -16,7 +17,8 @@ Ratios are against the ``marginal`` head measured in the same run. ``build_model
 malloc to keep freed memory (``ipcc_sim.models.allocator``), as it does for every model user.
 
 1. Training step (forward + loss + backward + Adam step) per head for A in {4, 8, 16, 32},
-   B = 8, M = 6, H = 10, F = 30, default ModelConfig (d = 64, 4 heads, 1/1 blocks, lanes on).
+   B = 8, M = 6, H = 10, F = 30, default ModelConfig (d = 64, 4 heads, 1/1 blocks, lanes on);
+   row ``ipcc_shrink`` is the ``ipcc`` head with its correlation-shrink repair.
 2. Inference latency per scene: A = 10, M = 6, F = 30, batch 1, eval mode, no grad (the
    model's forward including the joint covariance; no data loading).
 3. A training step of the AutoBots-style backbone + marginal head at the official AutoBots
@@ -35,7 +37,19 @@ import sys
 import time
 from pathlib import Path
 
-HEADS = ("marginal", "ipcc", "ipcc_mlp", "ipcc_pd", "ipcc_lon", "cum")
+#: benchmark row -> ModelConfig overrides; ``ipcc_shrink`` is ``ipcc`` with the head's own
+#: correlation-shrink repair (``IPCCHead(repair=True)``) instead of the loss's eigenvalue shift
+ROWS = {
+    "marginal": {"head": "marginal"},
+    "ipcc": {"head": "ipcc"},
+    "ipcc_shrink": {"head": "ipcc"},
+    "ipcc_mlp": {"head": "ipcc_mlp"},
+    "ipcc_pd": {"head": "ipcc_pd"},
+    "ipcc_lon": {"head": "ipcc_lon"},
+    "cum": {"head": "cum"},
+}
+SHRINK_ROWS = ("ipcc_shrink",)
+SECTIONS = ("train", "latency", "anchor")
 AGENTS = (4, 8, 16, 32)
 AUTOBOTS_ANCHOR_S = 5.5  # [s] per training step, upstream AutoBots, 1 thread (docs/design.md)
 
@@ -109,6 +123,10 @@ def child(spec: dict) -> dict:
     cfg = ModelConfig(**spec["model"])
     batch = synthetic_batch(spec["A"], spec["B"], cfg.history_steps, cfg.future_steps)
     model = build_model(cfg)
+    if spec.get("shrink"):
+        from ipcc_sim.models.heads import IPCCHead
+
+        model.head = IPCCHead(cfg, use_attention=cfg.head == "ipcc", repair=True)
     out: dict = {"spec": spec}
     if spec["kind"] == "train":
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
@@ -116,12 +134,16 @@ def child(spec: dict) -> dict:
         not_pd = []
 
         def step() -> None:
-            lo = multimode_loss(model(batch), batch.future, batch.future_valid, LossWeights())
+            pred = model(batch)
+            lo = multimode_loss(pred, batch.future, batch.future_valid, LossWeights())
             opt.zero_grad(set_to_none=True)
             lo.total.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
-            not_pd.append(lo.not_pd_share)
+            # not PD as built: repaired by the loss's fallback, or by the head itself (synthetic
+            # scenes: every agent valid at every step, so every matrix is scored)
+            head = 0.0 if pred.repaired is None else float(pred.repaired.float().mean())
+            not_pd.append(lo.not_pd_share + head)
 
         base = _rss_bytes()
         times, cpu = [], []
@@ -164,76 +186,102 @@ def run_child(spec: dict) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _spec(kind: str, row: str, A: int, B: int, repeats: int, **model) -> dict:
+    return {
+        "kind": kind,
+        "A": A,
+        "B": B,
+        "repeats": repeats,
+        "model": {**ROWS[row], **model},
+        "shrink": row in SHRINK_ROWS,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="A in {4, 16}, fewer repeats")
     ap.add_argument("--repeats", type=int, default=None, help="timed training steps per point")
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated rows of {tuple(ROWS)}")
+    ap.add_argument("--agents", default=None, help="comma-separated A of the training table")
+    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated of {SECTIONS}")
     ap.add_argument("--json", default=None, help="also write the raw results here")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return
+    rows = [r for r in args.rows.split(",") if r]
+    sections = [x for x in args.sections.split(",") if x]
+    bad = [r for r in rows if r not in ROWS] + [x for x in sections if x not in SECTIONS]
+    if bad:
+        ap.error(f"unknown rows/sections {bad}; rows: {tuple(ROWS)}, sections: {SECTIONS}")
+    if "marginal" not in rows:
+        rows.insert(0, "marginal")  # every ratio is against it
     repeats = args.repeats or (1 if args.quick else 3)
     agents = (4, 16) if args.quick else AGENTS
+    if args.agents:
+        agents = tuple(int(a) for a in args.agents.split(","))
     results: dict = {"train": {}, "latency": {}, "anchor": {}}
     t_start = time.perf_counter()
     print(f"load average at start: {os.getloadavg()[0]:.1f} (cores: {os.cpu_count()})")
 
-    print("== 1. training step per head (B=8, M=6, H=10, F=30, d=64, 4 heads, 1/1 blocks, lanes; 1 thread)")
-    print(f"{'head':10s}" + "".join(f"{'A=' + str(a):>24s}" for a in agents))
-    for head in HEADS:
-        row = []
-        for A in agents:
-            r = run_child({"kind": "train", "A": A, "B": 8, "repeats": repeats, "model": {"head": head}})
-            results["train"][f"{head}/{A}"] = r
-            row.append(f"{r['step_s'] * 1e3:8.0f} ms {r['peak_mb']:7.0f} MB")
-        print(f"{head:10s}" + "".join(f"{x:>24s}" for x in row), flush=True)
-    print("ratio to marginal (time / peak memory); not-PD share of the step's covariances")
-    for head in HEADS:
-        cells = []
-        for A in agents:
-            r, b = results["train"][f"{head}/{A}"], results["train"][f"marginal/{A}"]
-            t_ratio, m_ratio = r["step_s"] / b["step_s"], r["peak_mb"] / max(b["peak_mb"], 1e-9)
-            cells.append(f"{t_ratio:5.2f}x {m_ratio:5.2f}x np={r['not_pd_share']:.2f}")
-        print(f"{head:10s}" + "".join(f"{x:>24s}" for x in cells))
-    if 16 in agents:
-        ratio = results["train"]["ipcc/16"]["step_s"] / results["train"]["marginal/16"]["step_s"]
-        print(f"ipcc/marginal training step at A=16: {ratio:.2f}x (target <= 1.5x)")
+    if "train" in sections:
+        print("== 1. training step per head (B=8, M=6, H=10, F=30, d=64, 4 heads, 1/1 blocks, lanes;")
+        print("      1 thread)")
+        print(f"{'head':12s}" + "".join(f"{'A=' + str(a):>24s}" for a in agents))
+        for row in rows:
+            cells = []
+            for A in agents:
+                r = run_child(_spec("train", row, A, 8, repeats))
+                results["train"][f"{row}/{A}"] = r
+                cells.append(f"{r['step_s'] * 1e3:8.0f} ms {r['peak_mb']:7.0f} MB")
+            print(f"{row:12s}" + "".join(f"{x:>24s}" for x in cells), flush=True)
+        print("ratio to marginal (time / peak memory); share of the step's covariances not PD as built")
+        for row in rows:
+            cells = []
+            for A in agents:
+                r, b = results["train"][f"{row}/{A}"], results["train"][f"marginal/{A}"]
+                t_ratio, m_ratio = r["step_s"] / b["step_s"], r["peak_mb"] / max(b["peak_mb"], 1e-9)
+                cells.append(f"{t_ratio:5.2f}x {m_ratio:5.2f}x np={r['not_pd_share']:.2f}")
+            print(f"{row:12s}" + "".join(f"{x:>24s}" for x in cells))
+        for row in ("ipcc", "ipcc_shrink"):
+            if 16 in agents and row in rows:
+                ratio = results["train"][f"{row}/16"]["step_s"] / results["train"]["marginal/16"]["step_s"]
+                print(f"{row}/marginal training step at A=16: {ratio:.2f}x (target <= 1.5x)")
 
-    print("\n== 2. inference latency per scene (A=10, M=6, H=10, F=30, batch 1, eval, no grad; 1 thread)")
-    for head in HEADS:
-        r = run_child({"kind": "infer", "A": 10, "B": 1, "repeats": 30, "model": {"head": head}})
-        results["latency"][head] = r
-        med, low = r["median_s"] * 1e3, r["min_s"] * 1e3
-        print(f"{head:10s} median {med:6.2f} ms   min {low:6.2f} ms  (target <= 10 ms)")
-    for head in ("marginal", "ipcc"):
-        r = run_child(
-            {"kind": "infer", "A": 10, "B": 1, "repeats": 30, "model": {"head": head, "backbone": "simple"}}
-        )
-        results["latency"][f"simple/{head}"] = r
-        print(f"simple/{head:3s} median {r['median_s'] * 1e3:6.2f} ms   min {r['min_s'] * 1e3:6.2f} ms")
-    for head in ("marginal", "ipcc"):  # batching amortises the per-kernel overhead
-        r = run_child({"kind": "infer", "A": 10, "B": 16, "repeats": 10, "model": {"head": head}})
-        results["latency"][f"batch16/{head}"] = r
-        print(f"{head:10s} batch 16: median {r['median_s'] * 1e3 / 16:6.2f} ms per scene")
+    if "latency" in sections:
+        print("\n== 2. inference latency per scene (A=10, M=6, H=10, F=30, batch 1, eval, no grad; 1 thread)")
+        for row in rows:
+            r = run_child(_spec("infer", row, 10, 1, 30))
+            results["latency"][row] = r
+            med, low = r["median_s"] * 1e3, r["min_s"] * 1e3
+            print(f"{row:12s} median {med:6.2f} ms   min {low:6.2f} ms  (target <= 10 ms)")
+        for row in ("marginal", "ipcc"):
+            r = run_child(_spec("infer", row, 10, 1, 30, backbone="simple"))
+            results["latency"][f"simple/{row}"] = r
+            print(f"simple/{row:5s} median {r['median_s'] * 1e3:6.2f} ms   min {r['min_s'] * 1e3:6.2f} ms")
+        for row in ("marginal", "ipcc"):  # batching amortises the per-kernel overhead
+            r = run_child(_spec("infer", row, 10, 16, 10))
+            results["latency"][f"batch16/{row}"] = r
+            print(f"{row:12s} batch 16: median {r['median_s'] * 1e3 / 16:6.2f} ms per scene")
 
-    print("\n== 3. official AutoBots configuration (d=64, 16 heads, FF 384, 1/1 blocks, dropout 0.1,")
-    print("      B=32, A=8, 10+30 steps, M=6; 1 thread); upstream anchor 5.5 s per step")
-    official = dict(d_model=64, num_heads=16, ff_dim=384, encoder_blocks=1, decoder_blocks=1, dropout=0.1)
-    for name, extra in (
-        ("marginal, no lanes", {"head": "marginal", "use_lanes": False}),
-        ("marginal, lanes", {"head": "marginal", "use_lanes": True}),
-        ("ipcc, no lanes", {"head": "ipcc", "use_lanes": False}),
-        ("marginal, 4 heads", {"head": "marginal", "use_lanes": False, "num_heads": 4}),
-    ):
-        r = run_child({"kind": "train", "A": 8, "B": 32, "repeats": repeats, "model": {**official, **extra}})
-        results["anchor"][name] = r
-        share = r["step_s"] / AUTOBOTS_ANCHOR_S
-        print(
-            f"{name:20s} {r['step_s']:6.2f} s/step  = {share:5.2f} of the 5.5 s anchor"
-            f" (target <= 0.33)  peak {r['peak_mb']:.0f} MB"
-        )
+    if "anchor" in sections:
+        print("\n== 3. official AutoBots configuration (d=64, 16 heads, FF 384, 1/1 blocks, dropout 0.1,")
+        print("      B=32, A=8, 10+30 steps, M=6; 1 thread); upstream anchor 5.5 s per step")
+        official = dict(d_model=64, num_heads=16, ff_dim=384, encoder_blocks=1, decoder_blocks=1, dropout=0.1)
+        for name, row, extra in (
+            ("marginal, no lanes", "marginal", {"use_lanes": False}),
+            ("marginal, lanes", "marginal", {"use_lanes": True}),
+            ("ipcc, no lanes", "ipcc", {"use_lanes": False}),
+            ("marginal, 4 heads", "marginal", {"use_lanes": False, "num_heads": 4}),
+        ):
+            r = run_child(_spec("train", row, 8, 32, repeats, **official, **extra))
+            results["anchor"][name] = r
+            share = r["step_s"] / AUTOBOTS_ANCHOR_S
+            print(
+                f"{name:20s} {r['step_s']:6.2f} s/step  = {share:5.2f} of the 5.5 s anchor"
+                f" (target <= 0.33)  peak {r['peak_mb']:.0f} MB"
+            )
     print(f"\ntotal bench time {time.perf_counter() - t_start:.0f} s; load average {os.getloadavg()[0]:.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

@@ -33,7 +33,7 @@ SOURCES = ("joint", "marginal")
 #: The ego's x, y in the joint over [ego; valid neighbours] that the conditional planner builds.
 EGO_COORDS = np.array([0, 1])
 #: Default evidence of a plan in the conditional planner's mode weights (SamplingConfig.evidence_steps).
-EVIDENCE_STEPS = None
+EVIDENCE_STEPS = 1.0
 #: Default ego–neighbour cross-covariance scale of the conditional planner (SamplingConfig.cross_scale).
 CROSS_SCALE = 1.0
 #: (plan, mode) pairs whose posterior weight is below this are not scored by the conditional planner.

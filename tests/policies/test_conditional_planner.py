@@ -74,8 +74,10 @@ def _yielder_speed(planner, obs, plans):
     return (speed.mean(1) * post).sum(1), post
 
 
-def _planner(source="joint", K=2000):
-    pl = SamplingPlanner(SamplingConfig(source=source, condition=True, num_samples=K, lane_changes=False))
+def _planner(source="joint", K=2000, **cfg):
+    pl = SamplingPlanner(
+        SamplingConfig(source=source, condition=True, num_samples=K, lane_changes=False, **cfg)
+    )
     pl.reset(_view(), 0)
     return pl
 
@@ -106,10 +108,10 @@ def test_conditional_risk_skips_only_negligible_modes():
     obs = _obs(probs=(0.5, 0.5))
     obs["pred_means"][:, 0, :, 1] += 25.0  # the yielder enters the conflict zone at the ego's time
     plans = _plans([1.0, -3.0, 0.0])
-    full = _planner(K=64)
+    full = _planner(K=64, evidence_steps=None)  # every step as evidence: posteriors sharp enough to skip
     samples, yaw, post, mask, sizes = full.conditional_futures(obs, _view(), plans)
     want = full.risk(plans, samples, yaw, post, mask, sizes, _view())
-    got = _planner(K=64).conditional_risk(obs, _view(), plans)  # same seed: same draws
+    got = _planner(K=64, evidence_steps=None).conditional_risk(obs, _view(), plans)  # same seed: same draws
     assert want.max() > 0.05  # some plan meets the yielder
     np.testing.assert_allclose(got, want, atol=2 * MODE_FLOOR)
     assert (post < MODE_FLOOR).any()  # and some pairs were skipped

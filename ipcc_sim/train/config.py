@@ -34,7 +34,8 @@ class TrainConfig:
         mode_assignment: how a scene's evidence is shared among the joint modes — ``posterior``
             (AutoBots: NLL weighted by the mode posterior; the default of every earlier run) or
             ``wta`` (winner takes all: only the mode with the smallest joint ADE + FDE gets the
-            NLL, and the mode probabilities learn to pick it by cross-entropy).
+            NLL, and the mode probabilities learn to pick it by cross-entropy) or ``wta_posterior``
+            (the winner gets the NLL, the mode probabilities learn the posterior).
         val_fraction: share of scenes held out for validation when no val split is given.
         num_threads: torch intra-op threads per process.
         max_lanes, max_lane_points: lane map truncation in the dataset.

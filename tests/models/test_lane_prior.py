@@ -173,3 +173,19 @@ def test_old_configs_load_with_the_straight_prior_and_bad_values_are_refused():
         ModelConfig(prior="spline")
     with pytest.raises(UserError, match="mode_assignment"):
         TrainConfig(mode_assignment="hard")
+
+
+def test_wta_posterior_gives_the_nll_to_the_winner_and_the_posterior_to_the_mode_probabilities(
+    scenes_factory,
+):
+    batch = collate_scenes([SceneDataset(scenes_factory(2))[i] for i in range(2)])
+    model = build_model(_small())
+    with torch.no_grad():
+        pred = model(batch)
+        los = {
+            a: multimode_loss(pred, batch.future, batch.future_valid, LossWeights(assignment=a))
+            for a in ("posterior", "wta", "wta_posterior")
+        }
+    torch.testing.assert_close(los["wta_posterior"].nll, los["wta"].nll)
+    torch.testing.assert_close(los["wta_posterior"].kl, los["posterior"].kl)
+    assert not torch.allclose(los["wta"].kl, los["posterior"].kl)

@@ -6,7 +6,9 @@ over them; padded/missing agents never enter). Then
 
 - posterior ``q(m) ∝ p(m)·exp(ll[m])``, computed without gradient; with the ``wta``
   assignment instead the one-hot of the mode with the smallest joint ADE + FDE (winner takes
-  all: each scene trains one mode, so the modes cannot all sit on the mean);
+  all: each scene trains one mode, so the modes cannot all sit on the mean), and with
+  ``wta_posterior`` the one-hot for the NLL but the posterior for the KL term, so the mode
+  probabilities stay calibrated to the likelihood;
 - NLL term ``−Σ_m q(m)·ll[m] / n`` with n the scene's valid agent-steps;
 - KL term ``KL(q ‖ p)`` (trains the mode probabilities towards the posterior);
 - entropy term: posterior-weighted mean differential entropy of the predicted per-agent
@@ -27,8 +29,9 @@ import torch
 from ipcc_sim.gaussian import masked_log_prob
 from ipcc_sim.models.heads.base import JointGaussian
 
-#: Ways to assign a scene to modes: the soft posterior (AutoBots) or winner takes all.
-MODE_ASSIGNMENTS = ("posterior", "wta")
+#: Ways to assign a scene to modes: the soft posterior (AutoBots), winner takes all, or winner
+#: takes the NLL while the mode probabilities still learn the posterior (``wta_posterior``).
+MODE_ASSIGNMENTS = ("posterior", "wta", "wta_posterior")
 
 
 @dataclass(frozen=True)
@@ -108,16 +111,16 @@ def multimode_loss(
     best = (ade + fde).argmin(-1, keepdim=True)  # (B, 1)
     adefde = (ade + fde).gather(-1, best).squeeze(-1)
     with torch.no_grad():
-        if weights.assignment == "wta":
-            post = torch.zeros_like(ll).scatter_(-1, best, 1.0)  # (B, M) one-hot winner
-        else:
-            post = torch.softmax(log_prior + ll, dim=-1)  # (B, M)
-    nll = -(post * ll).sum(-1) / n_obs.clamp_min(1)
-    kl = (post * (torch.log(post.clamp_min(1e-12)) - log_prior)).sum(-1)
+        post = torch.softmax(log_prior + ll, dim=-1)  # (B, M)
+        winner = torch.zeros_like(ll).scatter_(-1, best, 1.0)  # (B, M) one-hot
+    assign = post if weights.assignment == "posterior" else winner  # who gets the NLL
+    target = winner if weights.assignment == "wta" else post  # what the mode probabilities learn
+    nll = -(assign * ll).sum(-1) / n_obs.clamp_min(1)
+    kl = (target * (torch.log(target.clamp_min(1e-12)) - log_prior)).sum(-1)
     # mean marginal entropy per agent-step: log(2πe) + log σx σy sqrt(1 − ρ²)
     s, r = pred.marginal_scale, pred.marginal_corr
     ent = 1 + math.log(2 * math.pi) + s.log().sum(-1) + 0.5 * torch.log1p(-r * r)  # (B, M, A, F)
-    ent = ((ent * vm).sum((2, 3)) / n_obs.clamp_min(1)[:, None] * post).sum(-1)
+    ent = ((ent * vm).sum((2, 3)) / n_obs.clamp_min(1)[:, None] * assign).sum(-1)
     per_scene = nll + weights.kl * kl + weights.entropy * ent + weights.ade_fde * adefde
     scene_mask = step_has[:, None, :].expand_as(not_pd)
     return LossOutput(

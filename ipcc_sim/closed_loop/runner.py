@@ -174,12 +174,13 @@ def run_sweep(
               "interaction": interaction, "planner_config": planner_config}  # fmt: skip
     records = load_records(out, config) if out is not None and Path(out).exists() else []
     done = {record_key(r) for r in records}
+    # episode-major, so that a sweep stopped early leaves whole sets of paired episodes
     specs = [
         EpisodeSpec(f, p, s, e, predictor, max_steps, interaction, planner_config)
+        for e in range(episodes)
+        for s in seeds
         for f in families
         for p in planners
-        for s in seeds
-        for e in range(episodes)
         if (f, p, int(s), e) not in done
     ]
     if progress and done:

@@ -178,13 +178,18 @@ class ScenarioFamily:
         if plan is None or step != plan["step"]:
             return
         place = plan["rng"]
-        arrival = self.contested_arrival(road, cfg, place, step)
+        specs = plan["pair"]
         placed = []
-        for n, spec in enumerate(plan["pair"]):
-            route = list(spec["route"])
+        for spec in specs:
+            route = spec["route"]
             v = self.add_vehicle(road, cfg, place, route[0], 0.0, spec["speed"], route=route, clearance=-1e9)
             v.speed = v.desired_speed
-            t_arrive = arrival(n, v)
+            v.movement = spec.get("movement")
+            if "courtesy" in spec and cfg.drivers.courtesy_gain > 0:
+                v.POLITENESS = spec["courtesy"] / cfg.drivers.courtesy_gain
+            placed.append(v)
+        for spec, v, t_arrive in zip(specs, placed, self.contested_arrival(road, cfg, place, step, placed)):
+            route = list(spec["route"])
             s = max(spec["s_conflict"] - v.speed * t_arrive, 1.0)
             while len(route) > 1 and s > road.network.get_lane(route[0]).length:
                 s -= road.network.get_lane(route[0]).length
@@ -196,11 +201,7 @@ class ScenarioFamily:
             v.route = route
             v.position = lane.position(s, 0.0)
             v.heading = lane.heading_at(s)
-            v.movement = spec.get("movement")
-            if "courtesy" in spec and cfg.drivers.courtesy_gain > 0:
-                v.POLITENESS = spec["courtesy"] / cfg.drivers.courtesy_gain
             v.on_state_update()
-            placed.append(v)
             keep = []
             for o in road.vehicles:
                 gap = np.linalg.norm(o.position - v.position)
@@ -211,17 +212,23 @@ class ScenarioFamily:
         road.contested = None
         road.contested_ids = [int(v.track_id) for v in placed]  # for inspection and tests
 
-    def contested_arrival(self, road, cfg: ScenarioConfig, place: np.random.Generator, step: int):
-        """``arrival(n, vehicle)``: seconds from the placement state until contested vehicle n
-        reaches its conflict point. Default (the merge): the first ``U(contested_lead)`` after
-        t=0, the other ``U(-spread, spread)`` later or earlier (drawn here, before the vehicles)."""
+    def contested_arrival(
+        self, road, cfg: ScenarioConfig, place: np.random.Generator, step: int, vehicles: list
+    ):
+        """Seconds from the placement state (``step``) until each of ``vehicles`` (the contested
+        ones, entered at their desired speeds) reaches its conflict point."""
+        raise NotImplementedError  # pragma: no cover - families with a contested placement
+
+    @staticmethod
+    def to_first_tick(road, cfg: ScenarioConfig, step: int) -> float:
+        """Seconds from the placement state (after ``step`` simulator steps) to the state on which
+        the first regulation tick at or after t=0 decides (the road's ticks: every
+        1 / REGULATION_FREQUENCY s of simulator steps)."""
         dt = 1.0 / cfg.sim_frequency
-        to_t0 = (cfg.protocol_spec.current_index * cfg.steps_per_record + 1) * dt  # [s] to t=0
-        lo, hi = cfg.drivers.contested_lead
-        first = to_t0 + float(place.uniform(lo, hi))
-        delta = float(place.uniform(-cfg.drivers.contested_spread, cfg.drivers.contested_spread))
-        times = (first + max(delta, 0.0), first + max(-delta, 0.0))
-        return lambda n, vehicle: times[n]
+        period = max(int(round(1.0 / dt / road.REGULATION_FREQUENCY)), 1)
+        step0 = step + 1 + cfg.protocol_spec.current_index * cfg.steps_per_record  # steps at t=0
+        tick = step0 + (-(step0 + 1)) % period  # decides on the state after `tick` steps
+        return (tick - step) * dt
 
     # ---------------------------------------------------------------- helpers
     def add_vehicle(

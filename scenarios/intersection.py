@@ -30,8 +30,11 @@ TURNS = {"left": 1, "straight": 2, "right": -1}  # destination = (k + offset) % 
 #: Contested placement: margin [s] that keeps a placed vehicle's time to its stop point off the
 #: edges of the window in which exactly the first regulation tick after t = 0 decides it.
 CONTESTED_SLACK = 0.05  # [s]
-#: ... and it clears the box and this much of every approach before it (3 s at 11 m/s) [m].
+#: ... and it clears the box and this much of every approach before it (3 s at 11 m/s) [m], and
+#: of the other major-road approach this much: the minor-road vehicles would wait for a vehicle
+#: there up to a critical gap (6.5 s) away, which added pairs that never resolve in the horizon.
 CONTESTED_CLEAR = 35.0  # [m]
+CONTESTED_CLEAR_MAJOR = 80.0  # [m]
 
 
 @dataclass(frozen=True)
@@ -156,26 +159,33 @@ class IntersectionFamily(ScenarioFamily):
         self.schedule_contested(road, cfg, rng, group)
 
     def place_contested(self, road, cfg: IntersectionConfig, step: int) -> None:
-        """The base placement, then the box and the last CONTESTED_CLEAR of every approach are
-        cleared of other traffic (before the recording starts): a vehicle waiting in the box or
-        turning out of it ahead of a placed one was its IDM leader and stopped it before the
-        decision, and the placed vehicles are to decide among themselves."""
+        """The base placement, then the box and the last CONTESTED_CLEAR of every approach
+        (CONTESTED_CLEAR_MAJOR of the other major-road one) are cleared of other traffic (before
+        the recording starts): a vehicle waiting in the box or turning out of it ahead of a
+        placed one was its IDM leader and stopped it before the decision, and the placed
+        vehicles are to decide among themselves."""
         super().place_contested(road, cfg, step)
         placed = getattr(road, "contested_ids", None)
         if road.contested is not None or not placed or getattr(road, "contested_cleared", False):
             return
         road.contested_cleared = True
 
+        major = next(v for v in road.vehicles if int(v.track_id) == placed[-1])
+        opposite = f"o{(int(major.lane_index[0][-1]) + 2) % 4}"  # the other major-road approach
+
         def in_the_way(v) -> bool:
             _from, _to, _ = v.lane_index
             if _from.startswith("ir"):
                 return True  # in the box
             s = v.lane.local_coordinates(v.position)[0]
-            return _from.startswith("o") and s > cfg.access_length - CONTESTED_CLEAR
+            clear = CONTESTED_CLEAR_MAJOR if _from == opposite else CONTESTED_CLEAR
+            return _from.startswith("o") and s > cfg.access_length - clear
 
         road.vehicles = [v for v in road.vehicles if int(v.track_id) in placed or not in_the_way(v)]
 
-    def contested_arrival(self, road, cfg: IntersectionConfig, place: np.random.Generator, step: int):
+    def contested_arrival(
+        self, road, cfg: IntersectionConfig, place: np.random.Generator, step: int, vehicles
+    ):
         """Each placed vehicle reaches its first crossing so that, at the first regulation tick at
         or after t=0, it is U(h - 0.45, h - 0.27) s (h = ``decision_horizon``) from where it would
         stop for the crossing vehicle (``stop_margin`` before the 3 m conflict zone), at its
@@ -184,20 +194,15 @@ class IntersectionFamily(ScenarioFamily):
         tick after t=0 decides it afresh in every future, and everyone can still stop then
         (<= 1.2 s to the stop at <= 12 m/s needs <= 5 m/s2). Crossing at full speed, the vehicles
         meet about 1.8-2.9 s after t=0: inside the horizon."""
-        dt = 1.0 / cfg.sim_frequency
-        period = max(int(round(1.0 / dt / road.REGULATION_FREQUENCY)), 1)
-        step0 = step + 1 + cfg.protocol_spec.current_index * cfg.steps_per_record  # steps at t=0
-        tick = step0 + (-(step0 + 1)) % period  # decides on the state after `tick` steps
-        to_tick = (tick - step) * dt  # [s] from the placement state
+        to_tick = self.to_first_tick(road, cfg, step)
         h = cfg.drivers.decision_horizon
         tick_period, path_step = 1.0 / road.REGULATION_FREQUENCY, road.conflict_step  # [s]
         lo, hi = h - tick_period + CONTESTED_SLACK, h - path_step - CONTESTED_SLACK / 2
-
-        def arrival(n: int, vehicle) -> float:
-            to_stop = CONFLICT_RADIUS + cfg.drivers.stop_margin + vehicle.LENGTH / 2  # [m] stop -> crossing
-            return to_tick + float(place.uniform(lo, hi)) + to_stop / max(vehicle.speed, 0.1)
-
-        return arrival
+        times = []
+        for v in vehicles:
+            to_stop = CONFLICT_RADIUS + cfg.drivers.stop_margin + v.LENGTH / 2  # [m] stop -> crossing
+            times.append(to_tick + float(place.uniform(lo, hi)) + to_stop / max(v.speed, 0.1))
+        return times
 
     def spawn(self, road, cfg: IntersectionConfig, rng: np.random.Generator, step: int) -> None:
         """Poisson arrivals, decided once per second per approach."""

@@ -22,7 +22,7 @@ import numpy as np
 from highway_env.road.lane import LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from ipcc_sim.sim.road import CONFLICT_RADIUS
+from ipcc_sim.sim.road import CONFLICT_RADIUS, COURTESY_DECEL
 from scenarios.base import CONTESTED_COURTESY, ScenarioConfig, ScenarioFamily, lane_speed_free
 
 LANE_WIDTH = 4.0  # [m]
@@ -33,6 +33,9 @@ MERGE_CLEARANCE = 3.5  # [m]
 #: sine starts to this far after the merge point (a solid line: MOBIL does not see ramp vehicles).
 NO_ENTRY_BEFORE = 20.0  # [m]
 NO_ENTRY_AFTER = 30.0  # [m]
+#: Contested placement: the main-road vehicle is at least this much more than its courteous
+#: stopping time from the meeting point at the deciding tick [s].
+CONTESTED_SLACK = 0.1  # [s]
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,22 @@ class MergeFamily(ScenarioFamily):
                  "courtesy": CONTESTED_COURTESY, "route": [("a", "b", right), ("b", "c", right)]},
             ]  # fmt: skip
             self.schedule_contested(road, cfg, rng, pair)
+
+    def contested_arrival(self, road, cfg: MergeConfig, place: np.random.Generator, step: int, vehicles):
+        """At the first regulation tick at or after t=0 the main-road vehicle is U(contested_lead)
+        from the meeting point, but never closer than it can still stop before (courtesy at
+        <= 5 m/s2, ``stop_margin``, half its length, and CONTESTED_SLACK); the ramp vehicle
+        arrives U(-contested_spread, contested_spread) from it. The ramp vehicle is then about
+        1.8-2.3 s from its stop line: the tick decides the pair afresh in every future, and the
+        contact of a ramp vehicle that goes with a main-road one that does not (what recombining
+        the futures pairs) lies about 2.3-3 s after t=0, mostly inside the horizon."""
+        ramp, major = vehicles
+        to_tick = self.to_first_tick(road, cfg, step)
+        v = max(major.speed, 0.1)
+        can_stop = v / (2.0 * COURTESY_DECEL) + (cfg.drivers.stop_margin + major.LENGTH / 2) / v
+        t_major = max(float(place.uniform(*cfg.drivers.contested_lead)), can_stop + CONTESTED_SLACK)
+        spread = cfg.drivers.contested_spread
+        return [to_tick + t_major + float(place.uniform(-spread, spread)), to_tick + t_major]
 
     def spawn(self, road, cfg: MergeConfig, rng: np.random.Generator, step: int) -> None:
         """Keep traffic flowing: each second, maybe enter a vehicle at each upstream end."""

@@ -137,8 +137,9 @@ class _Totals:
         ordered = np.zeros(len(I), bool)
         self.conflicting += len(I)
         self.yield_flips += int((fut.yield_to[:, I, J].any(0) & fut.yield_to[:, J, I].any(0)).sum())
+        progress, full = _progress(paths.position, paths.valid)
         if len(I):
-            order = passing_order(paths, I, J)  # (K, P)
+            order = passing_order(paths, I, J, progress)  # (K, P)
             first_i, first_j = (order == 1).sum(0), (order == -1).sum(0)
             determined = first_i + first_j
             ordered = determined >= 2
@@ -146,7 +147,6 @@ class _Totals:
             self.ambiguous += int((ordered & (first_i > 0) & (first_j > 0)).sum())
             self.minority.append(np.minimum(first_i, first_j)[ordered] / determined[ordered])
 
-        progress, full = _progress(paths.position, paths.valid)
         sets = {"conflicting": (I, J), "conflicting_ordered": (I[ordered], J[ordered])}
         sets["follow"] = follow_pairs(scene)
         for name, (pi, pj) in sets.items():
@@ -243,7 +243,9 @@ def follow_pairs(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return np.nonzero(np.triu(f | f.T, k=1))
 
 
-def passing_order(paths: Paths, I: np.ndarray, J: np.ndarray) -> np.ndarray:
+def passing_order(
+    paths: Paths, I: np.ndarray, J: np.ndarray, progress: np.ndarray | None = None
+) -> np.ndarray:
     """Who of each pair reaches the pair's conflict point first, per sample.
 
     The conflict point X of pair (i, j) is where the two agents' paths come closest. Each path
@@ -268,6 +270,8 @@ def passing_order(paths: Paths, I: np.ndarray, J: np.ndarray) -> np.ndarray:
     Args:
         paths: the scene's paths from t = 0 (:func:`paths_from_t0`).
         I, J: (P,) agent indices of the pairs.
+        progress: (K, A) each sample's progress at the horizon [m] (``_progress`` of the paths),
+            when the caller has it already; computed here otherwise.
 
     Returns:
         (K, P) int8: +1 i arrives first, -1 j first, 0 undetermined (the same step, or neither
@@ -275,7 +279,8 @@ def passing_order(paths: Paths, I: np.ndarray, J: np.ndarray) -> np.ndarray:
     """
     pos, valid = paths.position, paths.valid
     K, A, S, _ = pos.shape
-    progress, _ = _progress(pos, valid)
+    if progress is None:
+        progress, _ = _progress(pos, valid)
     far = progress.argmax(0)  # (A,) farthest-travelled sample of each agent
     ext = np.arange(1, EXTENSION_POINTS + 1) * (EXTENSION / EXTENSION_POINTS)  # (E,) [m]
     last = S - 1 - valid[..., ::-1].argmax(-1)  # (K, A) last valid step of each sample

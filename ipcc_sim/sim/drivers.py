@@ -61,9 +61,11 @@ class DriverModelConfig:
         decision_horizon: a pair is decided once either vehicle is this close (in time) to the
             conflict zone [s]; farther away both drive on (drivers decide late, as at a real
             merge or stop line, so the decision is still open a second or two before it).
-        contested_spread: contested scenes place a conflicting pair so that their arrivals at
-            the conflict point differ by U(-spread, +spread) [s].
-        contested_lead: ... and the first of them arrives this long after t = 0, U(lo, hi) [s].
+        contested_spread: contested merges place the ramp vehicle to reach the meeting point
+            U(-spread, +spread) from the main-road one [s].
+        contested_lead: ... which is U(lo, hi) from it at the first regulation tick after t = 0
+            (at least its courteous stopping time) [s]. The intersection times its contested
+            vehicles by the decision horizon instead (scenarios/intersection.py).
     """
 
     ou_sigma: float = 0.5  # [m/s2]
@@ -77,8 +79,8 @@ class DriverModelConfig:
     courtesy_gain: float = 2.0  # [-]
     stop_margin: float = 1.0  # [m]
     decision_horizon: float = 2.5  # [s]
-    contested_spread: float = 0.5  # [s]
-    contested_lead: tuple[float, float] = (2.0, 3.0)  # [s]
+    contested_spread: float = 0.25  # [s]
+    contested_lead: tuple[float, float] = (2.0, 2.4)  # [s]
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():

@@ -160,14 +160,17 @@ def _simulate_once(family, cfg, seed: int, eid: str, future_samples: int = 0) ->
         if future_samples and t - H + 1 in starts:
             snapshots[t - H + 1] = (copy.deepcopy((road, rng)), step)
     yields = np.asarray(yield_rows, dtype=np.int64).reshape(-1, 3)
-    out = []
+    scenes = []
     for w, start in enumerate(starts):
         sid = eid if cfg.windows == 1 else f"{eid}.w{w:02d}"
         # later windows keep whatever is near the focus (every episode has the same windows)
         min_agents = cfg.min_agents if w == 0 else 1
         scene = _assemble(family, cfg, road, tracks, yields, seed, sid, start, min_agents)
         if scene is None:
-            return None  # re-draw the episode
+            return None  # re-draw the episode (before any futures are rolled)
+        scenes.append(scene)
+    out = []
+    for w, (start, scene) in enumerate(zip(starts, scenes)):
         futures = None
         if future_samples:
             (road0, rng0), step0 = snapshots[start]

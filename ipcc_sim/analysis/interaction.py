@@ -75,7 +75,8 @@ def interaction_index(
         JSON-able dict:
         ``scenes`` (used), ``skipped_scenes`` (K < MIN_SAMPLES), ``samples`` [min K, max K],
         ``seed``;
-        ``recombination``: ``joint_worlds``, ``joint_collided``, ``joint_rate``,
+        ``recombination``: ``joint_worlds``, ``joint_collided``, ``joint_collided_scenes`` (scenes
+        with a colliding sampled world: ground-truth collisions in the futures), ``joint_rate``,
         ``recombined_worlds``, ``recombined_collided``, ``recombined_rate``, ``ratio``
         (recombined / joint rate; None when no joint world collided), ``ratio_lower``
         (recombined rate over the one-sided 95 % Clopper–Pearson upper bound of the joint rate:
@@ -118,7 +119,7 @@ class _Totals:
     def __init__(self) -> None:
         self.used = self.skipped = 0
         self.k_range: list[int] = []
-        self.worlds = self.joint_hits = self.recomb_hits = 0
+        self.worlds = self.joint_hits = self.recomb_hits = self.joint_scenes = 0
         self.conflicting = self.ordered = self.ambiguous = self.yield_flips = 0
         self.minority: list[np.ndarray] = []
         self.gains: dict[str, list[np.ndarray]] = {name: [] for name in PAIR_SETS}
@@ -130,6 +131,7 @@ class _Totals:
         joint, recombined = recombination_collisions(scene, fut, rng)
         self.worlds += len(joint)
         self.joint_hits += int(joint.sum())
+        self.joint_scenes += int(joint.any())
         self.recomb_hits += int(recombined.sum())
 
         paths = paths_from_t0(scene, fut)
@@ -168,6 +170,7 @@ class _Totals:
             "recombination": {
                 "joint_worlds": self.worlds,
                 "joint_collided": self.joint_hits,
+                "joint_collided_scenes": self.joint_scenes,
                 "joint_rate": joint_rate,
                 "recombined_worlds": self.worlds,
                 "recombined_collided": self.recomb_hits,
@@ -460,7 +463,8 @@ def index_lines(index: dict) -> list[str]:
         f"scenes         {index['scenes']} used, {index['skipped_scenes']} skipped (K < {MIN_SAMPLES}); "
         f"K {'n/a' if k is None else (k[0] if k[0] == k[1] else f'{k[0]}-{k[1]}')}; seed {index['seed']}",
         f"recombination  joint {rec['joint_collided']}/{rec['joint_worlds']} worlds collide "
-        f"({num(rec['joint_rate'])}), recombined {rec['recombined_collided']}/{rec['recombined_worlds']} "
+        f"({num(rec['joint_rate'])}; {rec['joint_collided_scenes']} scenes), "
+        f"recombined {rec['recombined_collided']}/{rec['recombined_worlds']} "
         f"({num(rec['recombined_rate'])}); ratio {num(rec['ratio'], '.1f')} "
         f"(>= {num(rec['ratio_lower'], '.1f')} at {CONFIDENCE:.0%})",
         f"order          {order['conflicting_pairs']} conflicting pairs, {order['ordered_pairs']} with an "

@@ -136,7 +136,7 @@ def test_ratio_is_defined_when_joint_worlds_collide():
     pos[0, 1] = pos[0, 0]  # sample 0: agent 1 on top of agent 0
     futs[0] = fut.replace(position=pos)
     rec = interaction_index(scenes, futs)["recombination"]
-    assert rec["joint_collided"] == 1
+    assert rec["joint_collided"] == 1 and rec["joint_collided_scenes"] == 1
     assert rec["ratio"] == pytest.approx(rec["recombined_rate"] / (1 / 64))
 
 

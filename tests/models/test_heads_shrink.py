@@ -147,10 +147,11 @@ def test_repairing_head_trains_with_finite_gradients(scenes_factory):
     batch = _tiny_batch(scenes_factory)
     model = build_model(_cfg(backbone="autobots"))
     model.head = IPCCHead(model.cfg, repair=True)
-    lo = multimode_loss(model(batch), batch.future, batch.future_valid, LossWeights())
+    pred = model(batch)
+    lo = multimode_loss(pred, batch.future, batch.future_valid, LossWeights())
     lo.total.backward()
     head_grads = [q.grad for q in model.head.parameters() if q.grad is not None]
-    assert torch.isfinite(lo.total) and lo.num_not_pd == 0
+    assert torch.isfinite(lo.total) and not safe_cholesky(pred.cov.detach()).not_pd.any()
     assert head_grads and all(torch.isfinite(g).all() for g in head_grads)
     assert any(float(g.abs().sum()) > 0 for g in head_grads)
 

@@ -1,11 +1,12 @@
 """The bundled weights load with their keys and predict what they predicted when they were frozen.
 
 ``data/bundled_predictions.npz`` holds a collated batch of four demo scenes (two merge, two
-intersection; the model's input tensors, so feature changes elsewhere do not move it) and the
-bundled models' outputs on it, computed before the speed work on the model code: means every
-5th step, log mode probabilities, quadratic forms ``vᵀ Σ v`` of the joint covariances with
-four fixed probe vectors, and the per-mode scene log-likelihood of the ground truth. Any
-rewrite of the backbone, heads or loss must reproduce them within float32 tolerance.
+intersection; the model's input tensors, lane-prior fields included, so feature changes
+elsewhere do not move it) and the bundled models' outputs on it, written by
+``scripts/freeze_bundled_predictions.py`` when the weights were bundled: means every 5th step,
+log mode probabilities, quadratic forms ``vᵀ Σ v`` of the joint covariances with four fixed
+probe vectors, and the per-mode scene log-likelihood of the ground truth. Any rewrite of the
+backbone, heads or loss must reproduce them within float32 tolerance.
 """
 
 from __future__ import annotations

@@ -63,14 +63,16 @@ def run_demo(
     evaluate: bool = True,
     contested: str = "merge",
     futures: int = 8,
+    contested_scenes: int = 10,
 ) -> dict:
     """Generate, inspect and plot one small dataset per family; evaluate bundled models on them.
 
     Everything goes under ``out_dir``: ``data/<family>/`` (datasets, resumable), ``plots/`` (one
     scene per family with its labels), ``metrics/<head>_<family>.json`` and ``summary.json``.
-    With ``contested`` (a family; "" for none) also ``data/<family>_contested/`` with ``futures``
-    futures per scene, scored for cv, the futures-oracle and the bundled models
-    (``metrics/<predictor>_<family>_contested.json``, ``summary["contested"]``).
+    With ``contested`` (a family; "" for none) also ``data/<family>_contested/``:
+    ``contested_scenes`` scenes with ``futures`` futures each, scored for cv, the futures-oracle
+    and the bundled models (``metrics/<predictor>_<family>_contested.json``,
+    ``summary["contested"]``).
     """
     from ipcc_sim.data import DatasetReader, dataset_summary, read_scenes
     from ipcc_sim.data.plot import plot_scene
@@ -80,6 +82,8 @@ def run_demo(
         raise UserError(f"--scenes: expected a positive number of scenes, got {num_scenes}")
     if not families:
         raise UserError("--families: give at least one family")
+    if contested and contested_scenes < 1:
+        raise UserError(f"--contested-scenes: expected a positive number, got {contested_scenes}")
     if contested and futures < 2 * DEMO_ORACLE_MODES:
         raise UserError(
             f"--futures: the futures-oracle needs at least {2 * DEMO_ORACLE_MODES}, got {futures}"
@@ -103,12 +107,12 @@ def run_demo(
     if contested:
         report = generate_dataset(
             contested,
-            num_scenes=num_scenes,
+            num_scenes=contested_scenes,
             out_dir=out / "data" / f"{contested}_contested",
             seed=seed,
             workers=workers,
             overrides={**bundled_config(contested), "interaction": "contested"},
-            scenes_per_shard=max(num_scenes // 4, 1),
+            scenes_per_shard=max(contested_scenes // 2, 1),
             progress=True,
             future_samples=futures,
         )

@@ -10,7 +10,18 @@ from ipcc_sim.cli import main
 
 def test_demo_generates_inspects_plots_and_evaluates_the_bundled_weights(tmp_path, capsys):
     out = tmp_path / "demo"
-    args = ["--scenes", "2", "--families", "merge", "--workers", "1", "--futures", "4"]
+    args = [
+        "--scenes",
+        "2",
+        "--families",
+        "merge",
+        "--workers",
+        "1",
+        "--futures",
+        "4",
+        "--contested-scenes",
+        "2",
+    ]
     rc = main(["demo", "--out", str(out), *args])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="family of the contested set scored against its futures ('' for none; default merge)",
     )
     p.add_argument("--futures", type=int, default=8, help="futures per contested scene (default 8)")
+    p.add_argument(
+        "--contested-scenes", type=int, default=10, help="scenes of the contested set (default 10)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,5 +40,6 @@ def run(args: argparse.Namespace) -> int:
         evaluate=not args.no_eval,
         contested=args.contested.strip(),
         futures=args.futures,
+        contested_scenes=args.contested_scenes,
     )
     return 0

@@ -13,6 +13,7 @@ BACKBONES = ("autobots", "simple")
 HEADS = ("marginal", "ipcc", "ipcc_mlp", "ipcc_pd", "ipcc_lon", "cum")
 PRIORS = ("straight", "lane")
 OFFSET_FRAMES = ("scene", "agent")
+IPCC_REPAIRS = ("shift", "shrink")
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,13 @@ class ModelConfig:
             t=0 heading [m].
         rel_dim: width r of L_rel in the IPCC heads (and of the CUM head's pair projections);
             the paper uses r = d.
-        pd_eps: ε in (1 − ε)P + εI for the PD-by-construction heads.
+        pd_eps: ε in (1 − ε)P + εI for the PD-by-construction heads (and the whitened
+            eigenvalue floor of the ``shrink`` repair).
+        ipcc_repair: how the paper-faithful heads (``ipcc``, ``ipcc_mlp``) make a non-PD Σ
+            usable — ``shift`` (default, every earlier checkpoint): the loss's counted eigenvalue
+            shift of the whole 2A×2A matrix; ``shrink``: the head scales all off-diagonal blocks
+            by one α < 1 from an A×A eigenproblem (marginals exact, repairs flagged in
+            ``JointGaussian.repaired``); ≈ 0.74× the training step of ``shift`` at A = 16.
     """
 
     backbone: str = "autobots"
@@ -74,6 +81,7 @@ class ModelConfig:
     stationary_threshold: float = 0.5  # [m]
     rel_dim: int = 64
     pd_eps: float = 0.05
+    ipcc_repair: str = "shift"
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
@@ -84,6 +92,8 @@ class ModelConfig:
             raise UserError(f"model.prior must be one of {PRIORS}, got {self.prior!r}")
         if self.offset_frame not in OFFSET_FRAMES:
             raise UserError(f"model.offset_frame must be one of {OFFSET_FRAMES}, got {self.offset_frame!r}")
+        if self.ipcc_repair not in IPCC_REPAIRS:
+            raise UserError(f"model.ipcc_repair must be one of {IPCC_REPAIRS}, got {self.ipcc_repair!r}")
         if self.d_model % self.num_heads:
             raise UserError(f"model.d_model {self.d_model} must be divisible by num_heads {self.num_heads}")
         for name in (

@@ -170,3 +170,25 @@ def test_non_repairing_head_returns_the_papers_sigma(scenes_factory):
     assert a.repaired is None
     keep = ~b.repaired  # where no shrink was needed the two rules agree exactly
     torch.testing.assert_close(a.cov[keep], b.cov[keep], rtol=0, atol=0)
+
+
+def test_ipcc_repair_is_a_config_field_the_head_and_the_loss_follow(scenes_factory):
+    from ipcc_sim.errors import UserError
+
+    assert ModelConfig().ipcc_repair == "shift"  # every earlier checkpoint's behaviour
+    assert not build_model(_cfg()).head.repair
+    model = build_model(_cfg(ipcc_repair="shrink"))
+    assert model.head.repair and build_model(_cfg(head="ipcc_mlp", ipcc_repair="shrink")).head.repair
+    torch.manual_seed(0)
+    batch = _tiny_batch(scenes_factory)
+    with torch.no_grad():
+        out = model.backbone(batch)
+        out.latent = out.latent[:, :, :1].expand_as(out.latent).contiguous()  # P_Δ = 1: never PD
+        model.head.relevance.use_attention = False
+        pred = model.head(out, batch)
+        lo = multimode_loss(pred, batch.future, batch.future_valid, LossWeights())
+    step_has = (batch.future_valid & batch.agent_valid[..., None]).any(1)  # (B, F) steps with evidence
+    shrunk = int((pred.repaired & step_has[:, None]).sum())
+    assert shrunk > 0 and lo.num_not_pd >= shrunk  # the loss counts the head's own repairs
+    with pytest.raises(UserError, match="model.ipcc_repair"):
+        ModelConfig(ipcc_repair="clip")

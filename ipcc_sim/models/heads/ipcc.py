@@ -3,8 +3,8 @@
 - ``ipcc`` (paper-faithful, IPCC-TP §3.3–3.4): off-diagonal block (i, j) is
   ``ρ_ij (s_i∘σ_i)(s_j∘σ_j)ᵀ``, s_i = (sgn cos θ_i, sgn sin θ_i); + Δ_reg·I. Often not PD.
   Two repair rules: the loss's counted eigenvalue shift of the whole 2A×2A matrix
-  (``gaussian.safe_cholesky``; ``repair=False``, the default), or the head's own correlation
-  shrink (``repair=True``): all off-diagonal blocks of a non-PD matrix scaled by one α < 1 from
+  (``gaussian.safe_cholesky``; ``model.ipcc_repair = "shift"``, the default), or the head's own
+  correlation shrink (``"shrink"``): all off-diagonal blocks of a non-PD matrix scaled by one α < 1 from
   an A×A eigenvalue problem (``correlation_shrink``), marginals kept exactly, the matrices
   flagged in ``JointGaussian.repaired``.
 - ``ipcc_mlp``: the same with the paper's MLP-block ablation instead of attention over agents.
@@ -117,16 +117,17 @@ def correlation_shrink(
 class IPCCHead(JointHead):
     """Paper-faithful IPCC-TP head (``ipcc``; ``use_attention=False`` gives ``ipcc_mlp``).
 
-    ``repair=False``: the paper's Σ unchanged (the loss repairs it). ``repair=True``: non-PD
+    ``repair`` (default: ``cfg.ipcc_repair == "shrink"``) False: the paper's Σ unchanged (the
+    loss repairs it). True: non-PD
     matrices get their off-diagonal blocks shrunk (``correlation_shrink`` with floor
     ``cfg.pd_eps``, the PD heads' ε) and the returned IPCC matrix is the one used, α·P_Δ off the
     diagonal.
     """
 
-    def __init__(self, cfg: ModelConfig, use_attention: bool = True, repair: bool = False) -> None:
+    def __init__(self, cfg: ModelConfig, use_attention: bool = True, repair: bool | None = None) -> None:
         super().__init__(cfg)
         self.relevance = RelevanceBlock(cfg, use_attention)
-        self.repair = repair
+        self.repair = cfg.ipcc_repair == "shrink" if repair is None else repair
 
     def joint_cov(self, out: BackboneOutput, yaw: torch.Tensor) -> HeadCov:
         p = self.relevance(out.latent, out.agent_valid)  # (B, M, F, A, A)

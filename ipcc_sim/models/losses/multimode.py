@@ -90,6 +90,8 @@ def scene_log_likelihood(
     mean = pred.means.transpose(2, 3)  # (B, M, A, F, 2) -> (B, M, F, A, 2)
     v = valid.transpose(1, 2)[:, None].expand(mean.shape[:-1])  # (B, M, F, A)
     lp, not_pd = masked_log_prob(x.expand_as(mean), mean, pred.cov, v)  # (B, M, F)
+    if pred.repaired is not None:  # the head repaired these itself (ipcc_repair = shrink)
+        not_pd = not_pd | pred.repaired
     return lp.sum(-1), not_pd, valid.any(1)
 
 

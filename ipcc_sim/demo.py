@@ -164,14 +164,20 @@ def _relative(r: dict) -> str:
     return f"{100 * r['rel_diff']:+.1f} % ({ci}, {r['n']} scenes)"
 
 
+def _head_names(checkpoints: dict[str, Path]) -> dict[str, str]:
+    """role -> the head name in each checkpoint's model config (what the tables call the rows)."""
+    from ipcc_sim.train.trainer import load_checkpoint
+
+    return {role: load_checkpoint(ck)["config"]["model"]["head"] for role, ck in checkpoints.items()}
+
+
 def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> dict:
     from ipcc_sim.data import read_scenes
     from ipcc_sim.data.predictions import load_predictions
     from ipcc_sim.evaluate import evaluate_checkpoint
     from ipcc_sim.metrics.compare import compare_predictions
-    from ipcc_sim.train.trainer import load_checkpoint
 
-    heads = {role: load_checkpoint(ck)["config"]["model"]["head"] for role, ck in checkpoints.items()}
+    heads = _head_names(checkpoints)
     # `evaluate` and `analyze` default to the test split (10 % of a dataset: 4 of 40 scenes here);
     # the bundled weights were trained on other datasets (assets/weights/card.json), so every
     # demo scene is held out and the demo scores them all.
@@ -215,13 +221,12 @@ def _evaluate(out: Path, families: list[str], checkpoints: dict[str, Path]) -> d
 def _evaluate_contested(out: Path, family: str, checkpoints: dict[str, Path]) -> dict:
     """cv, futures-oracle and the bundled checkpoints scored against the contested set's futures."""
     from ipcc_sim.evaluate import evaluate, load_scenes
-    from ipcc_sim.train.trainer import load_checkpoint
 
     name = f"{family}_contested"
     scenes, futures = load_scenes([out / "data" / name], "all")
     specs = {"cv": "cv", "futures-oracle": "futures-oracle"}
-    for ck in checkpoints.values():  # rows named by head, as in the table above
-        specs[load_checkpoint(ck)["config"]["model"]["head"]] = f"checkpoint:{ck}"
+    for role, head in _head_names(checkpoints).items():  # rows named by head, as in the table above
+        specs[head] = f"checkpoint:{checkpoints[role]}"
     print(
         f"    {name}: {len(scenes)} scenes, {futures[0].num_samples if futures else 0} futures each; "
         "scored against the futures (skill: 0 = cv, 1 = futures-oracle)"

@@ -216,8 +216,12 @@ class ScenarioFamily:
         self, road, cfg: ScenarioConfig, place: np.random.Generator, step: int, vehicles: list
     ):
         """Seconds from the placement state (``step``) until each of ``vehicles`` (the contested
-        ones, entered at their desired speeds) reaches its conflict point."""
-        raise NotImplementedError  # pragma: no cover - families with a contested placement
+        ones, entered at their desired speeds) reaches its conflict point.
+
+        Abstract hook of :meth:`schedule_contested`: a family that schedules a contested
+        placement (merge, intersection) implements it; follow schedules none and never reaches it.
+        """
+        raise NotImplementedError(type(self).__name__)  # pragma: no cover - abstract
 
     @staticmethod
     def to_first_tick(road, cfg: ScenarioConfig, step: int) -> float:

@@ -213,7 +213,7 @@ def test_report_tabulates_results_files_and_refuses_other_json(tmp_path, capsys)
 
 
 class _Killed(Exception):
-    pass
+    """Raised by the patched episode runner to stop a sweep part-way, like a kill."""
 
 
 def _count_episodes(monkeypatch, fail_at: int | None = None) -> list:

@@ -21,9 +21,11 @@ DEFAULT_SCENES_PER_SHARD = 50
 #: Bumped when the simulator's output changes for the same config and seed (2: merge stop line,
 #: stochastic presets, windows; 3: moderate/contested only: yielders stop before their own first
 #: point in the conflict zone, courtesy drawn per driver, the intersection's 1.75 s decision
-#: horizon and three-vehicle contested crossing); part of a dataset's identity, so a resume never
-#: mixes versions.
-SIMULATOR_VERSION = 3
+#: horizon and three-vehicle contested crossing; 4: every preset: emergency braking past
+#: highway-env's 6 m/s2 down to ``behaviour.brake_max``, which removed the ground-truth
+#: rear-end collisions of dense traffic; ``brake_max = 6`` reproduces version 3); part of a
+#: dataset's identity, so a resume never mixes versions.
+SIMULATOR_VERSION = 4
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,9 @@ import numpy as np
 
 from ipcc_sim.errors import UserError
 
+#: highway-env's IDMVehicle.ACC_MAX [m/s2]: its clip on IDM acceleration, both ways.
+HIGHWAY_ENV_ACC_MAX = 6.0  # [m/s2]
+
 #: Driver styles and the factor each applies to (time gap, jam distance, comfort acceleration,
 #: comfort deceleration magnitude, politeness, lane-change gain threshold, desired-speed factor).
 STYLE_FACTORS: dict[str, tuple[float, ...]] = {
@@ -23,6 +26,9 @@ class BehaviourConfig:
 
     A vehicle first draws its style (aggressive / defensive / normal with the given fractions),
     then each parameter uniformly from its range, then the style's factors are applied.
+    ``brake_max`` is not drawn: the physical braking limit every driver may use when the IDM asks
+    for more than highway-env's ACC_MAX (6 m/s2); ``brake_max = 6`` reproduces simulator
+    version 3 byte for byte (``ipcc_sim.sim.vehicles.SimVehicle``).
     """
 
     time_wanted: tuple[float, float] = (1.0, 2.0)  # [s] IDM desired time gap
@@ -35,6 +41,7 @@ class BehaviourConfig:
     speed_factor: tuple[float, float] = (0.85, 1.1)  # [-] desired speed / road speed
     aggressive_fraction: float = 0.2
     defensive_fraction: float = 0.2
+    brake_max: float = 9.0  # [m/s2] emergency braking of every driver (6.0: simulator version 3)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
@@ -46,6 +53,11 @@ class BehaviourConfig:
             raise UserError("behaviour: comfort_acc_max must be > 0 and comfort_acc_min < 0")
         if self.time_wanted[0] <= 0 or self.speed_factor[0] <= 0:
             raise UserError("behaviour: time_wanted and speed_factor must be positive")
+        if not (np.isfinite(self.brake_max) and self.brake_max >= HIGHWAY_ENV_ACC_MAX):
+            raise UserError(
+                f"behaviour.brake_max: expected a braking limit >= {HIGHWAY_ENV_ACC_MAX} m/s2 "
+                f"(highway-env's ACC_MAX; it only extends braking past it), got {self.brake_max!r}"
+            )
         f = self.aggressive_fraction + self.defensive_fraction
         if not (0 <= self.aggressive_fraction and 0 <= self.defensive_fraction and f <= 1):
             raise UserError("behaviour: aggressive_fraction + defensive_fraction must lie in [0, 1]")
@@ -64,6 +76,7 @@ class DriverParams:
     politeness: float
     lane_change_min_acc_gain: float
     speed_factor: float
+    brake_max: float = HIGHWAY_ENV_ACC_MAX
 
 
 def sample_driver(cfg: BehaviourConfig, rng: np.random.Generator) -> DriverParams:
@@ -92,4 +105,4 @@ def sample_driver(cfg: BehaviourConfig, rng: np.random.Generator) -> DriverParam
     lo, hi = cfg.delta
     values["delta"] = float(rng.uniform(lo, hi))
     values["politeness"] = min(values["politeness"], 1.0)
-    return DriverParams(style=style, **values)
+    return DriverParams(style=style, **values, brake_max=cfg.brake_max)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from highway_env import utils
 from highway_env.vehicle.behavior import IDMVehicle
 
 from ipcc_sim.sim.behaviour import DriverParams
@@ -23,6 +24,7 @@ class SimVehicle(IDMVehicle):
         track_id: stable id within the scene.
         desired_speed: the speed the driver wants when not yielding [m/s].
         driver: the sampled DriverParams.
+        brake_max: emergency braking limit [m/s2] (the driver's, else highway-env's ACC_MAX).
         accel_noise: optional additive longitudinal acceleration [m/s2] for Monte Carlo rollouts.
         ou_noise: the driver's own OU acceleration noise [m/s2] (stochastic presets).
         stop_distance: while yielding at a stop line, the distance from the front bumper to it
@@ -39,6 +41,7 @@ class SimVehicle(IDMVehicle):
         self.accel_noise = 0.0
         self.ou_noise = 0.0
         self.noise_rng: np.random.Generator | None = None
+        self.brake_max = float(self.ACC_MAX)
         self.stop_distance: float | None = None
         self.movement: str | None = None
         self.is_yielding = False
@@ -56,6 +59,7 @@ class SimVehicle(IDMVehicle):
         self.DELTA = driver.delta
         self.POLITENESS = driver.politeness
         self.LANE_CHANGE_MIN_ACC_GAIN = driver.lane_change_min_acc_gain
+        self.brake_max = driver.brake_max
         self.desired_speed = float(driver.speed_factor * road_speed)
         self.target_speed = self.desired_speed
 
@@ -76,8 +80,15 @@ class SimVehicle(IDMVehicle):
     def acceleration(self, ego_vehicle=None, front_vehicle=None, rear_vehicle=None) -> float:
         acc = super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
         if ego_vehicle is self:
-            self._idm_calls.append((front_vehicle, acc))
+            self._idm_calls.append((front_vehicle, acc, self._interaction_term(front_vehicle)))
         return acc
+
+    def _interaction_term(self, front) -> float:
+        """The braking [m/s2] the IDM's interaction term asks for behind ``front`` (0 without one)."""
+        if front is None:
+            return 0.0
+        d = self.lane_distance_to(front)
+        return float(self.COMFORT_ACC_MAX * (self.desired_gap(self, front) / utils.not_zero(d)) ** 2)
 
     def change_lane_policy(self) -> None:
         super().change_lane_policy()
@@ -97,12 +108,14 @@ class SimVehicle(IDMVehicle):
         self._idm_calls.clear()
         self.leader = None
         super().act(action)
-        if self._idm_calls:
-            front, _ = min(self._idm_calls, key=lambda call: call[1])
-            self.leader = front
+        binding = min(self._idm_calls, key=lambda call: call[1]) if self._idm_calls else None
         self._idm_calls.clear()
+        if binding is not None:
+            self.leader = binding[0]
         if self.crashed:
             return
+        if binding is not None:
+            self.action["acceleration"] = self._emergency_braking(*binding[1:])
         if self.stop_distance is not None:
             self.action["acceleration"] = min(self.action["acceleration"], self.stop_acceleration())
         draws = getattr(self.road, "draws", None)
@@ -112,11 +125,29 @@ class SimVehicle(IDMVehicle):
             noisy = acc + self.ou_noise
             if acc < self.COMFORT_ACC_MIN:
                 noisy = min(noisy, acc)  # noise never softens emergency braking
-            self.action["acceleration"] = float(np.clip(noisy, -self.ACC_MAX, self.ACC_MAX))
+            self.action["acceleration"] = float(np.clip(noisy, min(-self.ACC_MAX, acc), self.ACC_MAX))
         if self.accel_noise:
             self.action["acceleration"] = float(
                 np.clip(self.action["acceleration"] + self.accel_noise, -self.ACC_MAX, self.ACC_MAX)
             )
+
+    def _emergency_braking(self, idm: float, interaction: float) -> float:
+        """The action's acceleration [m/s2], braking past -ACC_MAX (down to -``brake_max``) only
+        where the leader alone asks for more than ACC_MAX and the IDM's total demand exceeds it
+        too (the free-road term counted at most -ACC_MAX, so a yielder's target speed of zero is
+        no emergency).
+
+        highway-env clips the IDM to +-ACC_MAX = 6 m/s2 both ways, and dense traffic rear-ended
+        at that limit. A car on dry asphalt brakes at about 9 m/s2, the physical cap Treiber and
+        Kesting put on the IDM's unbounded deceleration (*Traffic Flow Dynamics*, 2013, ch. 11).
+        A run whose leaders never ask for more than ACC_MAX is unchanged.
+        """
+        acc = float(self.action["acceleration"])
+        if interaction <= self.ACC_MAX:
+            return acc
+        free = max(idm + interaction, -self.ACC_MAX)
+        demand = free - interaction
+        return max(demand, -self.brake_max) if demand < -self.ACC_MAX else acc
 
     def stop_acceleration(self) -> float:
         """IDM acceleration towards a standing obstacle at the stop line (no time headway) [m/s2]."""

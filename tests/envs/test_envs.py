@@ -88,7 +88,7 @@ def test_info_has_collision_state_of_every_vehicle_on_the_road():
 
 def test_accelerating_into_traffic_crashes_and_reports_the_pair():
     env = gym.make("ipcc_sim/Follow-v0")
-    env.reset(seed=0)
+    env.reset(seed=1)  # seed 0's lane ahead is clear up to the goal (simulator version 4)
     full = {"acceleration": np.array([3.0], np.float32), "lane": 0}
     for _ in range(250):
         _, reward, term, trunc, info = env.step(full)

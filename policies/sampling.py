@@ -25,7 +25,7 @@ from ipcc_sim.gaussian.arrays import agent_block, agent_coords
 from ipcc_sim.gaussian.conditioning import SIGMA_PLAN, condition_on_plans, shrink_cross
 from policies.base import Planner, make_action
 from policies.plans import JERK_MAX, EgoPlans, candidate_plans
-from policies.scoring import plan_collision_risk
+from policies.scoring import discounted_risk, ego_half_size, hit_steps, plan_collision_risk, reach_squared
 
 #: Cost terms, named once: the weights' fields, the computation and ``last_info["cost_terms"]``.
 COST_TERMS = ("risk", "progress", "comfort")
@@ -188,7 +188,7 @@ class SamplingPlanner(Planner):
 
     def _conditional_parts(self, obs: dict, view, plans: EgoPlans):
         """The conditioned prediction of the valid neighbours: conditional means (C, M', F, 2n) in
-        the world frame, noise L z (K, M', F, 2n), mode posteriors (C, M'), the valid slots idx
+        the world frame, noise L z (M', F, 2n, K), mode posteriors (C, M'), the valid slots idx
         (n,), predicted yaw (M', N, F), mask (N,) and sizes (N, 2)."""
         _dense(obs)
         cfg = self.config
@@ -219,12 +219,11 @@ class SamplingPlanner(Planner):
         mean_o, cov_o, post = condition_on_plans(
             mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan, cfg.evidence_steps
         )
-        noise = np.zeros((K, Mp, F, 2 * n))
+        noise = np.zeros((Mp, F, 2 * n, K))
         if n:
             L, _ = jitter_clip_factor(cov_o)  # (M', F, 2n, 2n)
             z = self.rng.standard_normal((K, Mp, 2 * n))  # one draw per sample for all steps
-            # (M', F, 2n, 2n) @ (M', 1, 2n, K) -> (M', F, 2n, K) -> (K, M', F, 2n)
-            noise = np.matmul(L, z.transpose(1, 2, 0)[:, None]).transpose(3, 0, 1, 2)
+            noise = np.matmul(L, z.transpose(1, 2, 0)[:, None])  # (M', F, 2n, 2n) @ (M', 1, 2n, K)
             mean_o += np.tile(origin, n)  # back to the world frame
         yaw = obs["pred_yaw"][modes, :, :F].astype(np.float64)
         return mean_o, noise, post, idx, yaw, mask, _sizes(obs, mask)
@@ -237,6 +236,7 @@ class SamplingPlanner(Planner):
         sample shared by all steps, as in ``sample_futures``.
         """
         mean_o, noise, post, idx, yaw, mask, sizes = self._conditional_parts(obs, view, plans)
+        noise = noise.transpose(3, 0, 1, 2)  # (K, M', F, 2n)
         C, Mp, F = mean_o.shape[:3]
         K, n, N = noise.shape[0], len(idx), mask.shape[0]
         samples = np.zeros((C, K, Mp, N, F, 2))
@@ -252,17 +252,25 @@ class SamplingPlanner(Planner):
         cfg, ego = self.config, view.ego
         mean_o, noise, post, idx, yaw, mask, sizes = self._conditional_parts(obs, view, plans)
         C, Mp, F = mean_o.shape[:3]
-        K, n = noise.shape[0], len(idx)
+        K, n = noise.shape[-1], len(idx)
         if not n:
             return np.zeros(C)
         # every (plan, mode) pair worth scoring, mode-major, scored in one batch of P "plans"
         ms, cs = np.nonzero(post.T >= MODE_FLOOR)  # (P,), (P,)
-        s = (mean_o[cs, ms][:, None] + noise[:, ms].swapaxes(0, 1)).reshape(len(cs), K, 1, F, n, 2)
-        r, _ = plan_collision_risk(
-            plans.position[cs], plans.yaw[cs], (ego.length, ego.width), s.transpose(0, 1, 2, 4, 3, 5),
-            yaw[ms][:, None][:, :, idx], sizes[idx, 0], sizes[idx, 1], np.ones(n, bool), np.ones(1),
-            margin=cfg.margin, discount=cfg.discount,
-        )  # fmt: skip
+        # other centre minus ego centre (P, F, n, K), x and y apart: (mean + noise) - ego, the
+        # samples' own roundings, without building the (P, K, F, n, 2) samples
+        mean_p = mean_o[cs, ms].reshape(len(cs), F, n, 2)  # (P, F, n, 2)
+        noise_p = noise.reshape(Mp, F, n, 2, K)[ms]  # (P, F, n, 2, K)
+        ego_p = plans.position[cs][:, :, None, :]  # (P, F, 1, 2)
+        dx = (mean_p[..., 0, None] + noise_p[..., 0, :]) - ego_p[..., 0, None]
+        dy = (mean_p[..., 1, None] + noise_p[..., 1, :]) - ego_p[..., 1, None]
+        hl, hw = ego_half_size((ego.length, ego.width), cfg.margin)
+        length, width = sizes[idx, 0], sizes[idx, 1]
+        p, t, a, k = np.nonzero(dx * dx + dy * dy < reach_squared(hl, hw, length, width)[:, None])
+        where = (p, k, np.zeros_like(p), t)
+        hit_t = hit_steps((len(cs), K, 1, F), where, dx[p, t, a, k], dy[p, t, a, k],
+                          plans.yaw[cs[p], t], yaw[ms[p], idx[a], t], a, hl, hw, length, width)  # fmt: skip
+        r, _ = discounted_risk(hit_t, np.ones((len(cs), 1)), cfg.discount)
         # sums over the modes in mode order, as a loop over modes would
         return np.bincount(cs, weights=post[cs, ms] * r, minlength=C)
 

@@ -62,21 +62,61 @@ def plan_collision_risk(
     # other centre minus ego centre, x and y apart (a reduction over a length-2 axis is slow)
     dx = o[..., 0] - ego_pos[:, None, None, None, :, 0]  # (C, K, M, n, F)
     dy = o[..., 1] - ego_pos[:, None, None, None, :, 1]
-    hl_e, hw_e = ego_size[0] / 2 + margin[0] / 2, ego_size[1] / 2 + margin[1] / 2
-    hlo, hwo = others_length[idx] / 2, others_width[idx] / 2  # (n,)
-    # Bounding circles first: only (plan, world, other, step) entries whose circles touch get the SAT.
-    reach = np.hypot(hl_e, hw_e) + np.hypot(hlo, hwo)  # (n,)
-    near = dx * dx + dy * dy < (reach * reach)[None, None, None, :, None]  # (C, K, M, n, F)
-    c, k, m, a, t = np.nonzero(near)
-    hit_t = np.zeros((C, K, M, F), dtype=bool)  # any other hit at step t
-    if len(c):
-        ye, yo = ego_yaw[c, t], oy[c if len(oy) > 1 else 0, m, a, t]
+    hl, hw = ego_half_size(ego_size, margin)
+    r2 = reach_squared(hl, hw, others_length[idx], others_width[idx])
+    c, k, m, a, t = np.nonzero(dx * dx + dy * dy < r2[None, None, None, :, None])  # (C, K, M, n, F)
+    ye, yo = ego_yaw[c, t], oy[c if len(oy) > 1 else 0, m, a, t]
+    hits = (c, k, m, t), dx[c, k, m, a, t], dy[c, k, m, a, t], ye, yo, a
+    hit_t = hit_steps((C, K, M, F), *hits, hl, hw, others_length[idx], others_width[idx])
+    return discounted_risk(hit_t, probs, discount)
+
+
+def ego_half_size(ego_size: tuple[float, float], margin: tuple[float, float]) -> tuple[float, float]:
+    """Half length and half width [m] of the ego's box inflated by ``margin`` (length, width) [m]."""
+    return ego_size[0] / 2 + margin[0] / 2, ego_size[1] / 2 + margin[1] / 2
+
+
+def reach_squared(hl_e: float, hw_e: float, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """(n,) squared sum of the bounding-circle radii of the ego's half box and each other's box [m²]:
+    centres farther apart than this cannot overlap, so only nearer entries get the SAT."""
+    reach = np.hypot(hl_e, hw_e) + np.hypot(length / 2, width / 2)
+    return reach * reach
+
+
+def hit_steps(
+    shape: tuple[int, int, int, int],
+    where: tuple[np.ndarray, ...],
+    dx: np.ndarray,
+    dy: np.ndarray,
+    ego_yaw: np.ndarray,
+    other_yaw: np.ndarray,
+    other: np.ndarray,
+    hl_e: float,
+    hw_e: float,
+    length: np.ndarray,
+    width: np.ndarray,
+) -> np.ndarray:
+    """(C, K, M, F) bool: the (plan, sample, mode, step) worlds where the ego's box hits another's.
+
+    The candidate entries (those inside the bounding circles, in any order) are given flat:
+    ``where`` = their (c, k, m, t) indices, ``dx``, ``dy`` the other's centre minus the ego's [m],
+    ``ego_yaw``, ``other_yaw`` [rad] and ``other`` the other's index into ``length``/``width``
+    (n,) [m]; ``hl_e``, ``hw_e`` the ego's inflated half size [m].
+    """
+    hit_t = np.zeros(shape, dtype=bool)  # any other hit at step t
+    if len(dx):
         pen = sat_penetration(
-            dx[c, k, m, a, t], dy[c, k, m, a, t], np.cos(ye), np.sin(ye), np.full(len(c), hl_e),
-            np.full(len(c), hw_e), np.cos(yo), np.sin(yo), hlo[a], hwo[a],
+            dx, dy, np.cos(ego_yaw), np.sin(ego_yaw), np.full(len(dx), hl_e), np.full(len(dx), hw_e),
+            np.cos(other_yaw), np.sin(other_yaw), length[other] / 2, width[other] / 2,
         )  # fmt: skip
         hit = pen > 0
-        hit_t[c[hit], k[hit], m[hit], t[hit]] = True
+        hit_t[tuple(i[hit] for i in where)] = True
+    return hit_t
+
+
+def discounted_risk(hit_t: np.ndarray, probs: np.ndarray, discount: float) -> tuple[np.ndarray, np.ndarray]:
+    """Risk (C,) = Σ_m p_m · mean_k discount^t* (t* the first hit step) and collided (C, K, M) of
+    ``hit_t`` (C, K, M, F) with mode probabilities ``probs`` (C, M)."""
     collided = hit_t.any(axis=-1)  # (C, K, M)
     first = np.argmax(hit_t, axis=-1)  # (C, K, M)
     weight = np.where(collided, discount ** first.astype(np.float64), 0.0)

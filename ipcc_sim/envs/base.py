@@ -30,7 +30,7 @@ from ipcc_sim.envs.observation import (
 )
 from ipcc_sim.envs.predictors import Predictor, make_predictor
 from ipcc_sim.envs.reward import REWARD_TERMS, RewardWeights, reward_terms, total_reward
-from ipcc_sim.envs.ttc import TTC_HORIZON, time_to_collision
+from ipcc_sim.envs.ttc import TTC_HORIZON, times_to_collision
 from ipcc_sim.envs.view import EgoState, PlannerView
 from ipcc_sim.errors import UserError
 from ipcc_sim.sim.simulate import HISTORY_STREAM, driver_draws
@@ -219,7 +219,6 @@ class ClosedLoopEnv(gym.Env):
         from ipcc_sim.envs.rollout import rollout
 
         ego = self.ego
-        front, gap = ego.front_vehicle()
         return PlannerView(
             dt=self.dt,
             reference_speed=self.reference_speed,
@@ -232,8 +231,7 @@ class ClosedLoopEnv(gym.Env):
                 width=float(ego.WIDTH),
                 acceleration=float(ego.applied_acceleration),
             ),
-            leader_gap=gap,
-            leader_speed=None if front is None else float(front.speed),
+            leader=partial(_leader, ego),
             neighbour_ids=np.array([v.track_id for v in self.last_neighbours], dtype=np.int64),
             lane_path=partial(ego_lane_path, self.road, ego),
             rollout=partial(rollout, self),
@@ -380,8 +378,7 @@ class ClosedLoopEnv(gym.Env):
             np.array([v.WIDTH for v in nbrs]),
         )  # fmt: skip
         ego_box = (ego.position, ego.velocity, float(ego.heading), (ego.LENGTH, ego.WIDTH))
-        ttc = time_to_collision(*ego_box, *boxes)
-        ttc_front = time_to_collision(*ego_box, *boxes, front_only=True)
+        ttc, ttc_front = times_to_collision(*ego_box, *boxes)
         self.min_ttc = min(self.min_ttc, ttc)
         self.last_prediction_latency_s = latency  # not in info: info must be deterministic
         corners = box_corners(
@@ -418,6 +415,12 @@ class ClosedLoopEnv(gym.Env):
             "reference_speed": self.reference_speed,
             **extra,
         }
+
+
+def _leader(ego: EgoVehicle) -> tuple[float | None, float | None]:
+    """(centre distance [m], speed [m/s]) of the ego's leader on its target lane, or (None, None)."""
+    front, gap = ego.front_vehicle()
+    return gap, None if front is None else float(front.speed)
 
 
 def box_overlaps(vehicles: list) -> dict[int, list[int]]:

@@ -198,8 +198,18 @@ def clip_to(space: spaces.Space, value: np.ndarray) -> np.ndarray:
     """``value`` as the space's dtype, NaN -> 0 and clipped into a Box's bounds."""
     if isinstance(space, spaces.MultiBinary):
         return np.asarray(value, dtype=np.int8)
-    arr = np.nan_to_num(np.asarray(value, dtype=np.float64), nan=0.0)
-    return np.clip(arr, space.low, space.high).astype(np.float32)
+    arr = np.array(value, dtype=np.float64)  # a copy, cleaned and clipped in place
+    np.nan_to_num(arr, copy=False, nan=0.0)
+    np.clip(arr, *_bounds(space), out=arr)
+    return arr.astype(np.float32)
+
+
+def _bounds(space: spaces.Box) -> tuple:
+    """(low, high) of a Box: two floats when every element shares them (a cheaper clip), else its arrays."""
+    low, high = space.low, space.high
+    if low.size and low.min() == low.max() and high.min() == high.max():
+        return float(low.flat[0]), float(high.flat[0])
+    return low, high
 
 
 def check_prediction(pred: JointPrediction, num_agents: int, future_steps: int, max_modes: int, name) -> None:

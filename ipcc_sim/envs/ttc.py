@@ -32,14 +32,26 @@ def time_to_collision(
             half-length (nuPlan's TTC counts tracks in front; lateral ones only during lane
             changes, not modelled here).
     """
+    every, front = times_to_collision(ego_pos, ego_vel, ego_yaw, ego_size, pos, vel, yaw, length, width)
+    return front if front_only else every
+
+
+def times_to_collision(
+    ego_pos: np.ndarray,
+    ego_vel: np.ndarray,
+    ego_yaw: float,
+    ego_size: tuple[float, float],
+    pos: np.ndarray,
+    vel: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+) -> tuple[float, float]:
+    """(TTC with every neighbour, TTC with those ahead only) [s], both as :func:`time_to_collision`,
+    from one penetration test of the n neighbours over the horizon."""
     pos = np.asarray(pos, np.float64).reshape(-1, 2)
-    if front_only and len(pos):
-        lon = (pos - ego_pos) @ np.array([np.cos(ego_yaw), np.sin(ego_yaw)])
-        ahead = lon > ego_size[0] / 2
-        pos, vel = pos[ahead], np.asarray(vel, np.float64).reshape(-1, 2)[ahead]
-        yaw, length, width = (np.asarray(x)[ahead] for x in (yaw, length, width))
     if not len(pos):
-        return TTC_HORIZON
+        return TTC_HORIZON, TTC_HORIZON
     tau = np.arange(1, int(round(TTC_HORIZON / TTC_STEP)) + 1) * TTC_STEP  # (K,)
     rel_p = pos - ego_pos  # (n, 2)
     rel_v = np.asarray(vel, np.float64).reshape(-1, 2) - ego_vel  # (n, 2)
@@ -49,5 +61,11 @@ def time_to_collision(
         d[..., 0], d[..., 1], np.cos(ego_yaw), np.sin(ego_yaw), ego_size[0] / 2, ego_size[1] / 2,
         np.cos(hj), np.sin(hj), np.asarray(length)[:, None] / 2, np.asarray(width)[:, None] / 2,
     )  # fmt: skip
-    hit = (pen > EPS).any(axis=0)  # (K,)
+    hit = pen > EPS  # (n, K)
+    ahead = (pos - ego_pos) @ np.array([np.cos(ego_yaw), np.sin(ego_yaw)]) > ego_size[0] / 2  # (n,)
+    return _first(tau, hit.any(axis=0)), _first(tau, hit[ahead].any(axis=0))
+
+
+def _first(tau: np.ndarray, hit: np.ndarray) -> float:
+    """The first ``tau`` [s] where ``hit`` (K,) holds, TTC_HORIZON when none."""
     return float(tau[np.argmax(hit)]) if hit.any() else TTC_HORIZON

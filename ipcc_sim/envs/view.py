@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -59,8 +60,9 @@ class PlannerView:
         dt: protocol step [s].
         reference_speed: the road's reference speed [m/s].
         ego: the ego's state.
-        leader_gap, leader_speed: centre distance [m] and speed [m/s] of the ego's leader on its
-            target lane, None when there is none.
+        leader: ``leader()`` -> (centre distance [m], speed [m/s]) of the ego's leader on its
+            target lane, (None, None) when there is none; read it as ``leader_gap`` and
+            ``leader_speed``, computed on first use (only some planners need it).
         neighbour_ids: (n,) track ids of the observation's neighbour slots, nearest first.
         lane_path: ``lane_path(code, length)`` -> LanePath of lane code 0 keep / 1 left / 2 right
             ``length`` metres ahead along the route, or None if that lane is not available.
@@ -73,8 +75,21 @@ class PlannerView:
     dt: float
     reference_speed: float
     ego: EgoState
-    leader_gap: float | None
-    leader_speed: float | None
+    leader: Callable[[], tuple[float | None, float | None]]
     neighbour_ids: np.ndarray
     lane_path: Callable[[int, float], LanePath | None]
     rollout: Callable[[np.ndarray, int], TrueFuture] | None = None
+
+    @cached_property
+    def _leader(self) -> tuple[float | None, float | None]:
+        return self.leader()
+
+    @property
+    def leader_gap(self) -> float | None:
+        """Centre distance [m] to the ego's leader on its target lane, None when there is none."""
+        return self._leader[0]
+
+    @property
+    def leader_speed(self) -> float | None:
+        """The leader's speed [m/s], None when there is none."""
+        return self._leader[1]

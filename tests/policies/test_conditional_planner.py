@@ -53,7 +53,7 @@ def _obs(probs=(0.5, 0.5), rho=-0.6):
 
 def _view():
     ego = EgoState(np.zeros(2), 0.0, 10.0, np.array([10.0, 0.0]), 4.5, 1.9, 0.0)
-    return PlannerView(DT, 10.0, ego, None, None, np.array([7]), lambda code, length: None)
+    return PlannerView(DT, 10.0, ego, lambda: (None, None), np.array([7]), lambda code, length: None)
 
 
 def _plans(ego_accs):
@@ -115,6 +115,21 @@ def test_conditional_risk_skips_only_negligible_modes():
     assert want.max() > 0.05  # some plan meets the yielder
     np.testing.assert_allclose(got, want, atol=2 * MODE_FLOOR)
     assert (post < MODE_FLOOR).any()  # and some pairs were skipped
+
+
+def test_conditional_risk_equals_scoring_the_conditioned_samples_when_no_mode_is_skipped(monkeypatch):
+    import policies.sampling
+
+    monkeypatch.setattr(policies.sampling, "MODE_FLOOR", 0.0)
+    obs = _obs(probs=(0.3, 0.7))
+    obs["pred_means"][:, 0, :, 1] += 25.0  # the yielder enters the conflict zone at the ego's time
+    plans = _plans([1.0, -3.0, 0.0, 2.0])
+    full = _planner(K=32)
+    samples, yaw, post, mask, sizes = full.conditional_futures(obs, _view(), plans)
+    want = full.risk(plans, samples, yaw, post, mask, sizes, _view())
+    got = _planner(K=32).conditional_risk(obs, _view(), plans)  # same seed: same draws
+    assert 0.05 < want.max() and want.min() < want.max()  # plans differ in risk
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
 
 
 def test_cross_scale_shrinks_how_far_the_plan_moves_the_yielder():

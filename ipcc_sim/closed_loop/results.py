@@ -18,10 +18,12 @@ from ipcc_sim.errors import UserError
 
 #: Settings besides an episode's spec that decide its record: a file written under other values
 #: cannot be resumed from (``predictor_sha256``: the checkpoint file's bytes, None for cv/ca;
-#: ``planner_config``: the planners' SamplingConfig overrides), with the value a file written
-#: before a setting existed stands for.
+#: ``planner_config``: the planners' SamplingConfig overrides; ``simulator_version``:
+#: ``ipcc_sim.generation.dataset.SIMULATOR_VERSION``, whose bump means the NPCs drive
+#: differently), with the value a file written before a setting existed stands for (None: a
+#: results file from before simulator version 4 does not say which simulator wrote it).
 RUN_KEYS = {"predictor": None, "predictor_sha256": None, "max_steps": None, "interaction": "none",
-            "planner_config": {}}  # fmt: skip
+            "planner_config": {}, "simulator_version": None}  # fmt: skip
 #: Least time between two partial saves of a running sweep [s] (the final save is always made).
 SAVE_EVERY_S = 10.0
 #: Fields every episode record has.
@@ -63,8 +65,9 @@ def load_records(path: str | Path, config: dict) -> list[dict]:
     for key, absent in RUN_KEYS.items():
         have, want = res["config"].get(key, absent), config[key]
         if have != want:
+            unrecorded = " (not recorded: written before results files carried it)" if have is None else ""
             raise UserError(
-                f"{path}: written with {key}={have!r}, this run has {key}={want!r}; "
+                f"{path}: written with {key}={have!r}{unrecorded}, this run has {key}={want!r}; "
                 "its episodes cannot be resumed from: choose another --out"
             )
     for n, rec in enumerate(res["episodes"]):

@@ -13,6 +13,7 @@ from ipcc_sim.closed_loop.metrics import episode_metrics
 from ipcc_sim.closed_loop.results import ResultsWriter, load_records, predictor_sha256, record_key
 from ipcc_sim.closed_loop.score import episode_score
 from ipcc_sim.errors import UserError
+from ipcc_sim.generation.dataset import SIMULATOR_VERSION
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,8 @@ def run_sweep(
     config = {"families": list(families), "planners": list(planners), "seeds": list(seeds),
               "episodes_per_seed": episodes, "predictor": predictor,
               "predictor_sha256": predictor_sha256(predictor), "max_steps": max_steps,
-              "interaction": interaction, "planner_config": planner_config}  # fmt: skip
+              "interaction": interaction, "planner_config": planner_config,
+              "simulator_version": SIMULATOR_VERSION}  # fmt: skip
     records = load_records(out, config) if out is not None and Path(out).exists() else []
     done = {record_key(r) for r in records}
     # episode-major, so that a sweep stopped early leaves whole sets of paired episodes

@@ -267,6 +267,30 @@ def test_sweep_refuses_a_results_file_of_other_run_settings_and_leaves_it_alone(
     assert out.read_bytes() == before and other.read_text() == '{"a": 1}'
 
 
+def test_results_record_the_simulator_version_and_refuse_another_versions_file(tmp_path, monkeypatch):
+    from ipcc_sim.closed_loop import runner
+    from ipcc_sim.errors import UserError
+    from ipcc_sim.generation.dataset import SIMULATOR_VERSION
+
+    kw = dict(families=["follow"], planners=["idm"], seeds=[0], episodes=1, max_steps=5)
+    out = tmp_path / "r.json"
+    run_sweep(out=out, **kw)
+    res = json.loads(out.read_text())
+    assert res["config"]["simulator_version"] == SIMULATOR_VERSION
+    before = out.read_bytes()
+    monkeypatch.setattr(runner, "SIMULATOR_VERSION", SIMULATOR_VERSION + 1)
+    want = f"simulator_version={SIMULATOR_VERSION}, this run has simulator_version={SIMULATOR_VERSION + 1}"
+    with pytest.raises(UserError, match=want):
+        run_sweep(out=out, **kw)
+    assert out.read_bytes() == before
+    # a file from before the version was recorded (the v3 study) is refused too, saying so
+    del res["config"]["simulator_version"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(res))
+    with pytest.raises(UserError, match=r"simulator_version=None \(not recorded"):
+        run_sweep(out=old, **kw)
+
+
 def test_results_record_the_checkpoints_sha256():
     import hashlib
 

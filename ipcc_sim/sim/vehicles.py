@@ -80,7 +80,7 @@ class SimVehicle(IDMVehicle):
     def acceleration(self, ego_vehicle=None, front_vehicle=None, rear_vehicle=None) -> float:
         acc = super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
         if ego_vehicle is self:
-            self._idm_calls.append((front_vehicle, acc, self._interaction_term(front_vehicle)))
+            self._idm_calls.append((front_vehicle, acc))
         return acc
 
     def _interaction_term(self, front) -> float:
@@ -114,8 +114,9 @@ class SimVehicle(IDMVehicle):
             self.leader = binding[0]
         if self.crashed:
             return
-        if binding is not None:
-            self.action["acceleration"] = self._emergency_braking(*binding[1:])
+        if binding is not None and binding[1] < -self.ACC_MAX:  # else no emergency (see below)
+            front, idm = binding
+            self.action["acceleration"] = self._emergency_braking(idm, self._interaction_term(front))
         if self.stop_distance is not None:
             self.action["acceleration"] = min(self.action["acceleration"], self.stop_acceleration())
         draws = getattr(self.road, "draws", None)
@@ -135,7 +136,7 @@ class SimVehicle(IDMVehicle):
         """The action's acceleration [m/s2], braking past -ACC_MAX (down to -``brake_max``) only
         where the leader alone asks for more than ACC_MAX and the IDM's total demand exceeds it
         too (the free-road term counted at most -ACC_MAX, so a yielder's target speed of zero is
-        no emergency).
+        no emergency). An IDM demand of at least -ACC_MAX is never one, so the caller skips it.
 
         highway-env clips the IDM to +-ACC_MAX = 6 m/s2 both ways, and dense traffic rear-ended
         at that limit. A car on dry asphalt brakes at about 9 m/s2, the physical cap Treiber and

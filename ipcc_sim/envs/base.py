@@ -28,6 +28,7 @@ from ipcc_sim.envs.observation import (
     observation_space,
     wrap_angle,
 )
+from ipcc_sim.envs.placement import KeepOnRoad
 from ipcc_sim.envs.predictors import Predictor, make_predictor
 from ipcc_sim.envs.reward import REWARD_TERMS, RewardWeights, reward_terms, total_reward
 from ipcc_sim.envs.ttc import TTC_HORIZON, times_to_collision
@@ -264,13 +265,14 @@ class ClosedLoopEnv(gym.Env):
 
     # ----------------------------------------------------------- simulation
     def _advance(self) -> None:
-        """One protocol step: ``sim_per_step`` simulator steps (sim.simulate.step_road, keeping the ego)."""
+        """One protocol step: ``sim_per_step`` simulator steps (sim.simulate.step_road, keeping the
+        ego, also through the contested placement: ``envs.placement``)."""
         from ipcc_sim.sim.simulate import step_road
 
         cfg, road, rng = self.scenario_cfg, self.road, self.np_random
         self._ego_left_map = False
         for _ in range(self.sim_per_step):
-            step_road(self.family, road, cfg, rng, self.sim_step, keep=self.ego)
+            step_road(KeepOnRoad(self.family, self.ego), road, cfg, rng, self.sim_step, keep=self.ego)
             self._ego_left_map |= bool(self.family.is_finished(self.ego))
             self.sim_step += 1
 

@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 
+from ipcc_sim.envs.placement import KeepOnRoad
 from ipcc_sim.envs.view import TrueFuture
 
 #: Vehicles farther than this from the ego are dropped from the copy (they cannot reach the
@@ -43,7 +44,7 @@ def rollout(env, accelerations: np.ndarray, lane_code: int = 0) -> TrueFuture:
     for t in range(F):
         ego_c.planned_acceleration = float(acc[t])
         for _ in range(env.sim_per_step):
-            step_road(family, road_c, cfg, rng_c, step, keep=ego_c)
+            step_road(KeepOnRoad(family, ego_c), road_c, cfg, rng_c, step, keep=ego_c)
             step += 1
         ego_pos[t], ego_yaw[t] = ego_c.position, ego_c.heading
         present = {id(v) for v in road_c.vehicles}

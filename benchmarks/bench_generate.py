@@ -140,7 +140,9 @@ def t0_states(fam, cfg, n: int) -> list[tuple]:
 
 
 def bench_futures(fam, cfg, states, samples: int) -> float:
-    """Simulated steps per second of roll_futures (K rollouts per scene, copy and recording included)."""
+    """Future steps delivered per second by roll_futures (K futures per scene, copy and recording
+    included). Under deterministic drivers (preset ``none``) it simulates one rollout and repeats
+    it K times, so there this reads about K times the cost per simulated step."""
     steps = 0
     t = time.perf_counter()
     for scene, road, rng, step in states:

@@ -148,6 +148,11 @@ class DriverDraws:
             self.seed, stream, self.model, self.noise, self.gap_acceptance, self.dt, self.stochastic
         )
 
+    @property
+    def random(self) -> bool:
+        """Does any draw of this stream depend on the stream? (OU noise or stochastic decisions)"""
+        return bool(self.noise or self.stochastic)
+
     def noise_rng(self, track_id: int) -> np.random.Generator:
         """The OU noise generator of a vehicle in this stream."""
         return np.random.default_rng(np.random.SeedSequence([self.seed, NOISE, self.stream, int(track_id)]))

@@ -198,6 +198,9 @@ def roll_futures(family, cfg, scene: Scene, road, rng, step0: int, streams: list
     fresh per-decision draws from driver-draw stream ``streams[k]``; ``None`` keeps the
     recorded generators, which reproduces the recorded future exactly.
 
+    Deterministic drivers (preset ``none``: no noise, no random decision) make every stream the
+    recorded future; it is rolled once and repeated K times (the same bytes, K times cheaper).
+
     Returns:
         SceneFutures with K = len(streams), the scene's agents in its order.
     """
@@ -209,7 +212,9 @@ def roll_futures(family, cfg, scene: Scene, road, rng, step0: int, streams: list
     velocity = np.zeros((K, A, F, 2))
     valid = np.zeros((K, A, F), dtype=bool)
     yield_to = np.zeros((K, A, A), dtype=bool)
-    for k, stream in enumerate(streams):
+    draws = getattr(road, "draws", None)
+    rolled = K if draws is not None and draws.random else min(K, 1)
+    for k, stream in enumerate(streams[:rolled]):
         r, g = copy.deepcopy((road, rng))
         if stream is not None:
             _reseed(r, stream)
@@ -231,6 +236,8 @@ def roll_futures(family, cfg, scene: Scene, road, rng, step0: int, streams: list
                 i, j = index_of.get(int(yielder), -1), index_of.get(int(holder), -1)
                 if i >= 0 and j >= 0 and valid[k, j, f]:
                     yield_to[k, i, j] = True
+    for arr in (position, heading, velocity, valid, yield_to):
+        arr[rolled:] = arr[:1]  # deterministic drivers: every stream repeats the first
     return SceneFutures(
         scenario_id=scene.scenario_id,
         track_ids=scene.track_ids.copy(),

@@ -52,6 +52,25 @@ def test_noiseless_preset_none_futures_all_equal_the_recorded_one():
         assert np.array_equal(fut.position[k][valid], pos[valid])
 
 
+@pytest.mark.parametrize("preset, rollouts", [("none", 1), ("moderate", 4)])
+def test_deterministic_drivers_roll_one_future_for_all_k(monkeypatch, preset, rollouts):
+    import ipcc_sim.sim.simulate as sim
+
+    fam, cfg = get_family("merge"), make_config("merge", {**FAST, "interaction": preset})
+    scene = simulate_scene(fam, cfg, 3, 2)
+    road, rng, step = t0_state(fam, cfg, scene)
+    calls = []
+    real = sim.step_road
+    monkeypatch.setattr(sim, "step_road", lambda *a, **k: calls.append(1) or real(*a, **k))
+    fut = roll_futures(fam, cfg, scene, road, rng, step, [1, 2, 3, 4])
+    assert len(calls) == rollouts * scene.protocol.future_steps * cfg.steps_per_record
+    if preset == "none":  # one rollout, repeated: every sample is the recorded future
+        pos, valid = recorded_future(scene)
+        for k in range(4):
+            assert np.array_equal(fut.valid[k], valid) and np.array_equal(fut.position[k][valid], pos[valid])
+            assert np.array_equal(fut.yield_to[k], fut.yield_to[0])
+
+
 def test_futures_are_seeded_and_spread_under_contested():
     fam, cfg = get_family("merge"), make_config("merge", {**FAST, "interaction": "contested"})
     [(a_scene, a)] = simulate_episode(fam, cfg, 5, 0, future_samples=4)

@@ -32,7 +32,7 @@ def _smoke_dict(**changes) -> dict:
 
 
 def test_bundled_specs_load_and_expand_to_the_documented_grid() -> None:
-    assert {"paper", "smoke"} <= set(bundled_specs())
+    assert {"paper", "paper_contested", "smoke"} <= set(bundled_specs())
     spec = load_spec("paper")
     grid = spec.grid((10, 30))
     assert len(grid) == 8 * 3 and len({r.key for r in grid}) == 24
@@ -55,12 +55,89 @@ def test_bundled_specs_load_and_expand_to_the_documented_grid() -> None:
         ({"tables": [{"title": "t", "runs": ["cum"]}]}, "lists unknown run(s) ['cum']"),
         ({"evaluate": {"split": "holdout"}}, "evaluate.split must be one of"),
         ({"runs": {"../x": {}}, "baseline": "../x"}, "runs.'../x' (a run name becomes a directory name)"),
+        (
+            {"data": {"merge_a": {"scenes": 2, "seed": 0}}},
+            'merge_a: unknown family (a dataset named otherwise needs "family")',
+        ),
+        ({"data": {"a": {"family": "roundabout", "scenes": 2, "seed": 0}}}, "family 'roundabout' is unknown"),
+        (
+            {"data": {"merge": {"scenes": 2, "seed": 0, "overrides": {"interaction": "wild"}}}},
+            "data.merge.overrides",
+        ),
+        (
+            {"data": {"merge": {"scenes": 2, "seed": 0, "future_samples": 4, "future_splits": ["dev"]}}},
+            "data.merge.future_splits: unknown split(s) ['dev']",
+        ),
+        ({"data": {"merge": {"scenes": 2, "seed": 0, "future_splits": ["test"]}}}, "future_samples is 0"),
+        (
+            {"runs": {"marginal": {"data": ["intersection"]}}},
+            "marginal.data: unknown dataset(s) ['intersection']",
+        ),
+        (
+            {
+                "data": {"merge": {"scenes": 2, "seed": 0}, "follow": {"scenes": 2, "seed": 0}},
+                "runs": {"marginal": {}, "ipcc_pd": {"data": ["follow"]}},
+            },
+            "runs.ipcc_pd: trained on ['follow'] but its baseline 'marginal' on ['merge', 'follow']",
+        ),
+        ({"runs": {"marginal": {}, "ipcc_pd": {"baseline": "cum"}}}, "ipcc_pd.baseline 'cum' is not a run"),
     ],
 )
 def test_bad_specs_are_refused_naming_the_field(change: dict, expect: str) -> None:
     with pytest.raises(UserError) as exc:
         spec_from_dict(_smoke_dict(**change), "spec.json")
     assert expect in str(exc.value) and "spec.json" in str(exc.value)
+
+
+def test_paper_contested_is_the_issue_13_grid_with_the_strong_schedule() -> None:
+    spec = load_spec("paper_contested")
+    grid = spec.grid((10, 30))
+    assert len(grid) == 13 * 3 and list(spec.seeds) == [0, 1, 2]
+    contested = ("merge_contested", "intersection_contested")
+    main = {"marginal", "ipcc", "ipcc_pd", "ipcc_lon", "cum"}
+    ablations = {"ipcc_mlp", "ipcc_reg0", "ipcc_reg1e-5", "ipcc_reg1e-3"}
+    assert {n for n in spec.runs if spec.run_data(n) == contested} == main | ablations
+    assert all(spec.baseline_of(n) == "marginal" for n in main | ablations)
+    for preset in ("moderate", "none"):
+        data = (f"merge_{preset}", f"intersection_{preset}")
+        assert spec.run_data(f"ipcc_pd_{preset}") == spec.run_data(f"marginal_{preset}") == data
+        assert spec.baseline_of(f"ipcc_pd_{preset}") == f"marginal_{preset}"
+    for name, d in spec.data.items():  # two presets of each family, each its own dataset
+        family, preset = name.split("_")
+        assert spec.family_of(name) == family and d.overrides["interaction"] == preset
+        assert d.overrides["windows"] == 6 and d.overrides["window_stride"] == 10
+        assert d.future_samples >= 8 and d.future_splits == ("test",)
+    # the floor: the bundled weights' episodes per preset (docs/model.md)
+    assert {n: d.scenes for n, d in spec.data.items() if n.startswith("merge")} == {
+        "merge_contested": 150,
+        "merge_moderate": 150,
+        "merge_none": 200,
+    }
+    # the strong schedule: the bundled weights' config (train_reference.json, card: --epochs 12)
+    ref = json.loads((BUNDLED_DIR.parent / "train_reference.json").read_text())
+    cfg = grid[0].config
+    assert {k: getattr(cfg.model, k) for k in ref["model"]} == ref["model"]
+    assert cfg.mode_assignment == ref["mode_assignment"] and cfg.epochs == 12
+    heads = {"marginal", "ipcc", "ipcc_pd", "ipcc_lon", "cum", "ipcc_mlp"}
+    assert {r.config.model.head for r in grid} == heads
+    assert spec.evaluate.split == "test" and spec.evaluate.collision_samples > 0
+
+
+def test_an_experiment_record_from_before_the_new_keys_is_the_same_experiment(tmp_path: Path) -> None:
+    from ipcc_sim.experiments.runner import check_experiment_file
+
+    spec = load_spec("paper")
+    old = spec.to_dict()
+    for d in old["data"].values():  # what experiment.json held before family/futures/shards
+        for k in ("family", "future_samples", "future_splits", "shard_size"):
+            del d[k]
+    for r in old["runs"].values():
+        del r["data"], r["baseline"]
+    (tmp_path / "experiment.json").write_text(json.dumps(old))
+    check_experiment_file(spec, tmp_path, write=False)  # no "other settings"
+    changed = spec_from_dict({**old, "seeds": [0, 1]}, "x")
+    with pytest.raises(UserError, match=r"changed: \['seeds'\]"):
+        check_experiment_file(changed, tmp_path, write=False)
 
 
 def test_cli_reports_a_bad_spec_file_without_traceback(tmp_path: Path, capsys) -> None:

@@ -10,7 +10,11 @@ HELP = "run an experiment grid (datasets, training runs × seeds, evaluation) an
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("run", "summarize", "list", "show"), help="what to do")
+    parser.add_argument(
+        "action",
+        choices=("run", "summarize", "export", "list", "show"),
+        help="what to do (export: copy OUT's small committable files to --export DIR)",
+    )
     parser.add_argument(
         "spec",
         nargs="?",
@@ -23,6 +27,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", default="", help="only these runs (comma-separated names; default: all)")
     parser.add_argument("--seeds", default="", help="only these seeds (comma-separated; default: all)")
     parser.add_argument("--dry-run", action="store_true", help="print the grid and exit")
+    parser.add_argument(
+        "--device",
+        default="auto",
+        choices=("auto", "cpu", "cuda"),
+        help="training device: auto (CUDA when available), cpu (force), cuda (default auto)",
+    )
+    parser.add_argument(
+        "--stop-after",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="start no run after this many seconds (runs in flight finish; the rest stay missing)",
+    )
+    parser.add_argument(
+        "--from",
+        dest="from_export",
+        default=None,
+        metavar="DIR",
+        help="run: first seed OUT from an export (its runs count as complete and are not retrained)",
+    )
+    parser.add_argument(
+        "--export",
+        default=None,
+        metavar="DIR",
+        help="run/summarize/export: copy every complete run's small files to DIR (docs/results/NAME)",
+    )
 
 
 def _csv_ints(text: str, flag: str) -> tuple[int, ...]:
@@ -47,30 +77,40 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from pathlib import Path
 
-    if args.action == "summarize":
+    if args.action in ("summarize", "export"):
         from ipcc_sim.experiments.runner import check_experiment_file, load_experiment_dir
 
         if not args.out:
-            raise UserError("experiment summarize: --out DIR is required")
+            raise UserError(f"experiment {args.action}: --out DIR is required")
+        if args.action == "export" and not args.export:
+            raise UserError("experiment export: --export DIR is required")
         out = Path(args.out)
-        check_outputs(dirs=[out])  # rewrites OUT/tables.md
+        check_outputs(dirs=[out, args.export])  # rewrites OUT/tables.md
         spec = load_experiment_dir(out)
         if args.spec:  # another title/description/tables may be given; the grid must match
             spec = load_spec(args.spec)
             check_experiment_file(spec, out, write=False)
         doc = summarise_experiment(spec, out)
-        return _report(out, doc)
+        return _report(out, doc, args.export)
     if not args.spec:
         raise UserError(f"experiment {args.action}: give a spec name or file (bundled: {bundled_specs()})")
     spec = load_spec(args.spec)
     if args.action == "show" or args.dry_run:
         print(json.dumps(spec.to_dict(), indent=2))
         for r in spec.grid():
-            print(f"{r.key}: head={r.config.model.head} reg={r.config.model.reg} epochs={r.config.epochs}")
+            print(
+                f"{r.key}: head={r.config.model.head} reg={r.config.model.reg} epochs={r.config.epochs} "
+                f"data={','.join(spec.run_data(r.name))} baseline={spec.baseline_of(r.name)}"
+            )
         return 0
     if not args.out:
         raise UserError(f"experiment {args.action}: --out DIR is required")
-    check_outputs(dirs=[args.out, args.data_root])
+    check_outputs(dirs=[args.out, args.data_root, args.export])
+    if args.from_export:
+        from ipcc_sim.experiments.export import seed_from_export
+
+        seeded = seed_from_export(args.from_export, args.out)
+        print(f"seeded {args.out} from {args.from_export}: {len(seeded)} complete run(s)", flush=True)
     doc = run_experiment(
         spec,
         args.out,
@@ -78,12 +118,19 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         only_runs=tuple(x for x in args.runs.split(",") if x),
         only_seeds=_csv_ints(args.seeds, "--seeds"),
+        device=args.device,
+        stop_after=args.stop_after,
     )
-    return _report(Path(args.out), doc)
+    return _report(Path(args.out), doc, args.export)
 
 
-def _report(out, doc: dict) -> int:
+def _report(out, doc: dict, export: str | None = None) -> int:
     print((out / "tables.md").read_text())
+    if export:
+        from ipcc_sim.experiments.export import export_experiment
+
+        res = export_experiment(out, export)
+        print(f"exported {len(res['exported'])} complete run(s) to {export}", flush=True)
     if doc["missing"]:
-        print(f"{len(doc['missing'])} run(s) not complete yet", flush=True)
+        print(f"{len(doc['missing'])} run(s) not complete yet: {', '.join(doc['missing'])}", flush=True)
     return 0

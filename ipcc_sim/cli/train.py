@@ -41,6 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threads", type=int, default=None, help="torch threads per process (default: --config's, else 1)"
     )
+    parser.add_argument(
+        "--device",
+        default="auto",
+        choices=("auto", "cpu", "cuda"),
+        help="where to train: auto (CUDA when available, else CPU), cpu (force), cuda (default auto)",
+    )
     parser.add_argument("--config", default=None, help="JSON TrainConfig (unknown keys rejected)")
     parser.add_argument(
         "--split", default="train", choices=SPLITS, help="training split ('all': every scene)"
@@ -102,11 +108,13 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"no scenes in validation split {args.val_split!r}; use --val-split holdout")
     dataset_id = ",".join(str(Path(d).resolve()) for d in args.data)
     say = print if os.environ.get("RANK", "0") == "0" else (lambda *a, **k: None)  # torchrun: rank 0 talks
+    from ipcc_sim.train.trainer import resolve_device
+
     say(
         f"training {cfg.model.backbone}/{cfg.model.head} on {len(train_scenes)} scenes "
-        f"(validation {len(val_scenes)}), {cfg.epochs} epoch(s) -> {out}"
+        f"(validation {len(val_scenes)}), {cfg.epochs} epoch(s), {resolve_device(args.device)} -> {out}"
     )
-    res = train(cfg, train_scenes, val_scenes, out, dataset_id=dataset_id)
+    res = train(cfg, train_scenes, val_scenes, out, dataset_id=dataset_id, device=args.device)
     say(
         f"trained {res.epochs_run} epoch(s) -> {out}; best epoch {res.best_epoch} "
         f"(val loss {res.best_val:.4f}); skipped batches {res.skipped_batches}"

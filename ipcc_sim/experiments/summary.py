@@ -1,13 +1,21 @@
 """Per-run summaries and their aggregate over seeds: summary.json and tables.md of an experiment.
 
 Per run (``run_summary``, from the run's own files): minJointADE/FDE and scene NLL overall and
-per family, collision rates (``box`` rule, top-1 mode; K sampled joint vs product-of-marginal
-futures, top-1 mode), the share of non-PD joint matrices at the best epoch, IPCC sign agreement
-with the follow/yield labels, and the covariance memory per scene.
+per family, minJointFDE over constant velocity's, collision rates (``box`` rule, top-1 mode; K
+sampled joint vs product-of-marginal futures, top-1 mode; the ground truth's), the share of
+non-PD joint matrices at the best epoch, IPCC sign agreement with the follow/yield labels, and
+the covariance memory per scene. Where the evaluated scenes have ground-truth futures: the
+distribution metrics ``ipcc-sim evaluate`` computed and their skill between constant velocity
+(0) and the futures-oracle (1), and the predicted ρ against the futures' empirical ρ
+(:func:`rho_vs_futures`).
+
+Per run also ``per_scene_<split>.json`` (:func:`per_scene_fde`): the per-scene minJointFDE per
+scope, which the pooled bootstrap needs, small enough to commit (the predictions are not).
 
 Aggregate (``aggregate``): every scalar as mean ± sample std over seeds; minJointFDE relative to
-the baseline per seed (paired: same seed, same scenes) and, pooled, a paired scene-bootstrap CI of
-the seed-averaged per-scene minJointFDE.
+each run's baseline per seed (paired: same seed, same scenes) and, pooled, a paired
+scene-bootstrap CI of the seed-averaged per-scene minJointFDE. ``tables.md`` ends with issue 13's
+goals as pass/fail lines (``GOALS``) wherever the runs carry the figures.
 """
 
 from __future__ import annotations
@@ -19,16 +27,38 @@ from typing import Any
 
 import numpy as np
 
+from ipcc_sim.core.futures import SceneFutures
+from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.atomic import write_json_atomic, write_text_atomic
 from ipcc_sim.experiments.spec import ExperimentSpec, RunSpec, TableSpec
 
 METRICS = ("min_joint_ade", "min_joint_fde", "min_ade", "min_fde", "scene_nll", "scene_nll_per_agent_step")
+#: Distribution metrics of ``ipcc-sim evaluate`` carried into a run's summary (with their skill).
+FUTURES_METRICS = (
+    "futures_nll_joint",
+    "futures_nll_marginal",
+    "futures_energy_score",
+    "futures_min_joint_fde",
+    "futures_coverage_1sigma",
+    "futures_rho_error",
+)
 BYTES_PER_VALUE = 4  # float32
 
 
-def run_summary(run_dir: Path, run: RunSpec, scenes: list[Scene], split: str) -> dict[str, Any]:
-    """The summary of one finished run (see the module docstring)."""
+def run_summary(
+    run_dir: Path,
+    run: RunSpec,
+    scenes: list[Scene],
+    split: str,
+    futures: list[SceneFutures | None] | None = None,
+) -> dict[str, Any]:
+    """The summary of one finished run (see the module docstring).
+
+    Args:
+        run_dir: the run's directory (metrics_<split>.json, pred_<split>.npz, metrics.jsonl).
+        scenes: the evaluated scenes, in the prediction's order; futures: theirs (aligned) or None.
+    """
     from ipcc_sim.analysis.pipeline import align_predictions, pair_table_for, predicted_scene_rho
     from ipcc_sim.analysis.signs import sign_summary
     from ipcc_sim.data.predictions import load_predictions
@@ -68,7 +98,7 @@ def run_summary(run_dir: Path, run: RunSpec, scenes: list[Scene], split: str) ->
         "not_pd_share": {"train": best.get("train_not_pd_share"), "val": best.get("val_not_pd_share")},
         "collisions": {
             "box_top1": coll.get("rates", {}).get("box", {}).get("top1"),
-            "ground_truth": coll.get("rates", {}).get("box", {}).get("ground_truth"),
+            "ground_truth": coll.get("rates", {}).get("box", {}).get("gt"),
             "sampled_joint_top1": sampled.get("joint", {}).get("top1"),
             "sampled_marginal_top1": sampled.get("marginal", {}).get("top1"),
         },
@@ -76,6 +106,9 @@ def run_summary(run_dir: Path, run: RunSpec, scenes: list[Scene], split: str) ->
             fam: {k: v["pooled"][k] for k in ("share_follow_pos", "share_yield_neg", "auc")}
             for fam, v in signs.items()
         },
+        "vs_cv": _vs_cv(report),
+        "futures": _futures_section(report),
+        "rho_vs_futures": rho_vs_futures(pred, scenes, futures),
         "memory": {
             "mean_agents": mean_agents,
             "cov_kb_per_scene": covariance_values(
@@ -90,6 +123,86 @@ def run_summary(run_dir: Path, run: RunSpec, scenes: list[Scene], split: str) ->
             / 1024,
         },
     }
+
+
+def _vs_cv(report: dict[str, Any]) -> dict[str, float | None]:
+    """minJointFDE / ADE of the run over constant velocity's on the same scenes (``references.cv``)."""
+    cv = (report.get("references") or {}).get("cv") or {}
+    out: dict[str, float | None] = {}
+    for m in ("min_joint_fde", "min_joint_ade"):
+        a, b = report.get(m), cv.get(m)
+        out[m] = a / b if a is not None and b else None
+    return out
+
+
+def _futures_section(report: dict[str, Any]) -> dict[str, Any] | None:
+    """The distribution metrics of the evaluate report and their skill; None without futures."""
+    if not report.get("futures"):
+        return None
+    skill = report.get("skill") or {}
+    return {
+        "num_scenes": report["futures"]["num_scenes"],
+        "metrics": {m: report.get(m) for m in FUTURES_METRICS},
+        "skill": {m: skill.get(m) for m in FUTURES_METRICS},
+        "oracle": {m: report["references"]["futures-oracle"].get(m) for m in FUTURES_METRICS},
+        "cv": {m: report["references"]["cv"].get(m) for m in FUTURES_METRICS},
+    }
+
+
+def rho_vs_futures(
+    pred: JointPrediction, scenes: list[Scene], futures: list[SceneFutures | None] | None
+) -> dict[str, Any] | None:
+    """Predicted ρ against the futures' empirical ρ, with the definitions of ``futures_rho_error``.
+
+    Entries: (scene, pair, step) of interacting pairs (a yield label in any sample or a follow
+    label in the logged scene) at steps where the pair's empirical ρ is defined, on the scored
+    half of each scene's futures (``metrics.futures.HALF_RULE``); ρ is the correlation of the
+    two agents' longitudinal positions along their t = 0 headings, predicted under the mixture.
+
+    Returns:
+        ``rho_agreement``'s ``pearson``, ``mae``, ``sign_agreement`` (entries whose empirical ρ
+        is significantly non-zero, Fisher z at 5 %), ``n``, ``n_significant``; and
+        ``yield_true_neg_pred_neg``: among entries of yield pairs (a yield label in any sample)
+        whose empirical ρ < 0, the share whose predicted ρ < 0 (``n_yield_true_neg`` entries).
+        None when no evaluated scene has futures.
+    """
+    from ipcc_sim.analysis.correlation import fisher_significant
+    from ipcc_sim.analysis.signs import rho_agreement
+    from ipcc_sim.metrics.compare import subset_scenes
+    from ipcc_sim.metrics.futures import future_samples
+    from ipcc_sim.metrics.futures_rho import empirical_rho, predicted_rho
+
+    has = np.array([f is not None for f in futures]) if futures is not None else np.zeros(0, bool)
+    if not has.any():
+        return None
+    sub = subset_scenes(pred, has)
+    sc = [s for s, h in zip(scenes, has) if h]
+    fu = [f for f in futures if f is not None]
+    fut = future_samples(sc, fu, sub.means.shape[2], half="score")
+    parts: dict[str, list[np.ndarray]] = {"pred": [], "true": [], "sig": [], "yield": []}
+    for s, (scene, f) in enumerate(zip(sc, fu)):
+        inter = np.triu(fut.interacting[s], 1)  # (A, A), each pair once
+        if not inter.any():
+            continue
+        u = np.stack([np.cos(fut.heading0[s]), np.sin(fut.heading0[s])], -1)  # (A, 2)
+        lon = np.einsum("katd,ad->kat", fut.position[s], u)  # (K, A, T)
+        w = fut.valid[s]
+        rho, ok = empirical_rho(lon, w)  # (A, A, T)
+        count = (w[:, :, None] & w[:, None, :]).sum(0)  # (A, A, T) joint samples
+        sel = ok & inter[..., None]
+        y = np.zeros(inter.shape, bool)
+        a = scene.num_agents
+        y[:a, :a] = f.yield_to.any(0) | f.yield_to.any(0).T
+        parts["pred"].append(predicted_rho(sub, s, u)[sel])
+        parts["true"].append(rho[sel])
+        parts["sig"].append(fisher_significant(rho, count)[sel])
+        parts["yield"].append(np.broadcast_to(y[..., None], sel.shape)[sel])
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+    out = rho_agreement(cat["pred"], cat["true"], cat["sig"].astype(bool))
+    neg = cat["yield"].astype(bool) & (cat["true"] < 0) & np.isfinite(cat["pred"])
+    out["n_yield_true_neg"] = int(neg.sum())
+    out["yield_true_neg_pred_neg"] = float((cat["pred"][neg] < 0).mean()) if neg.any() else None
+    return out
 
 
 def scope_masks(
@@ -131,7 +244,7 @@ def mean_std(values: list[float]) -> dict[str, float]:
 
 def aggregate(
     summaries: dict[str, dict[int, dict[str, Any]]],
-    baseline: str,
+    baseline: str | dict[str, str],
     per_scene_fde: dict[str, dict[int, dict[str, np.ndarray]]] | None = None,
     resamples: int = 2000,
 ) -> dict[str, Any]:
@@ -139,19 +252,23 @@ def aggregate(
 
     Args:
         summaries: run name -> seed -> run_summary.
-        baseline: the run the others are compared with.
+        baseline: the run the others are compared with, or run name -> its baseline (runs on
+            other datasets have their own).
         per_scene_fde: run name -> seed -> {family or "all": (S,) per-scene minJointFDE}; with
             it, a pooled paired bootstrap CI of the relative difference is added.
     """
     from ipcc_sim.metrics.compare import paired_bootstrap
 
-    out: dict[str, Any] = {"baseline": baseline, "runs": {}}
-    base = summaries.get(baseline, {})
+    base_of = baseline if isinstance(baseline, dict) else dict.fromkeys(summaries, baseline)
+    out: dict[str, Any] = {"baseline": baseline if isinstance(baseline, str) else None, "runs": {}}
     for name, by_seed in summaries.items():
+        base_name = base_of.get(name, name)
+        base = summaries.get(base_name, {})
         flat = [_flatten(s) for s in by_seed.values()]
         keys = sorted(set().union(*flat)) if flat else []
         entry: dict[str, Any] = {
             "seeds": sorted(by_seed),
+            "baseline": base_name,
             "stats": {k: mean_std([f.get(k, float("nan")) for f in flat]) for k in keys},
         }
         rel: dict[str, Any] = {}
@@ -168,11 +285,12 @@ def aggregate(
                 )
                 vals.append(get(s) / get(base[seed]) - 1.0)
             rel[scope] = {"per_seed": mean_std(vals)}
-            if per_scene_fde and name != baseline and name in per_scene_fde and baseline in per_scene_fde:
-                common = sorted(set(per_scene_fde[name]) & set(per_scene_fde[baseline]))
+            fde = per_scene_fde or {}
+            if name != base_name and name in fde and base_name in fde:
+                common = sorted(set(fde[name]) & set(fde[base_name]))
                 if common:
-                    b = np.mean([per_scene_fde[baseline][s][scope] for s in common], axis=0)
-                    o = np.mean([per_scene_fde[name][s][scope] for s in common], axis=0)
+                    b = np.mean([fde[base_name][s][scope] for s in common], axis=0)
+                    o = np.mean([fde[name][s][scope] for s in common], axis=0)
                     rel[scope]["pooled"] = paired_bootstrap(b, o, resamples=resamples, seed=0)
         entry["min_joint_fde_vs_baseline"] = rel
         out["runs"][name] = entry
@@ -192,23 +310,49 @@ def _timings(out: Path, summaries: dict[str, dict[int, dict[str, Any]]]) -> dict
     return per_run
 
 
-def _per_scene_fde(pred_path: Path, with_yield: list[str]) -> dict[str, np.ndarray]:
+def per_scene_fde(pred_path: Path, with_yield: list[str]) -> dict[str, Any]:
+    """Per-scene minJointFDE [m] of a prediction file per scope (``scope_masks``), JSON-ready.
+
+    Returns:
+        ``{"scenario_id": [S ids], "min_joint_fde": {scope: [S values, null where the scene
+        is not in the scope or not scored]}}`` — what ``per_scene_<split>.json`` holds.
+    """
     from ipcc_sim.data.predictions import load_predictions
     from ipcc_sim.metrics.compare import subset_scenes
     from ipcc_sim.metrics.registry import get_metric
 
     pred = load_predictions(pred_path)
-    out = {}
-    for scope, keep in scope_masks(pred.scenario_id, with_yield, pred.family).items():
-        r = get_metric("min_joint_fde")(subset_scenes(pred, keep))
-        out[scope] = np.where(r.valid, r.values, np.nan)
-    return out
+    ids = np.asarray(pred.scenario_id).astype(str)
+    out: dict[str, list[float | None]] = {}
+    for scope, keep in scope_masks(ids, with_yield, pred.family).items():
+        vals = np.full(len(ids), np.nan)
+        if keep.any():
+            r = get_metric("min_joint_fde")(subset_scenes(pred, keep))
+            vals[keep] = np.where(r.valid, r.values, np.nan)
+        out[scope] = [float(v) if np.isfinite(v) else None for v in vals]
+    return {"scenario_id": ids.tolist(), "min_joint_fde": out}
 
 
-def summarise_experiment(
-    spec: ExperimentSpec, out: Path, data_dirs: list[Path] | None = None
-) -> dict[str, Any]:
-    """Aggregate every complete run in ``out``; write summary.json and tables.md; return the summary."""
+def _run_fde(d: Path, split: str, with_yield: list[str]) -> dict[str, np.ndarray]:
+    """A run's per-scene minJointFDE per scope: its per_scene file, else (runs made before the
+    file existed) computed from its predictions."""
+    path = d / f"per_scene_{split}.json"
+    doc = (
+        json.loads(path.read_text()) if path.is_file() else per_scene_fde(d / f"pred_{split}.npz", with_yield)
+    )
+    return {
+        scope: np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
+        for scope, vals in doc["min_joint_fde"].items()
+    }
+
+
+def summarise_experiment(spec: ExperimentSpec, out: Path) -> dict[str, Any]:
+    """Aggregate every complete run in ``out``; write summary.json and tables.md; return the summary.
+
+    Reads of each complete run (``summary.json`` present) only its small files: summary.json,
+    per_scene_<split>.json (or its predictions, for runs made before that file) and
+    metrics.jsonl — so a directory seeded from an export (``experiments.export``) summarises.
+    """
     summaries: dict[str, dict[int, dict[str, Any]]] = {}
     fde: dict[str, dict[int, dict[str, np.ndarray]]] = {}
     missing = []
@@ -220,9 +364,9 @@ def summarise_experiment(
                 continue
             summaries.setdefault(name, {})[seed] = json.loads((d / "summary.json").read_text())
             with_yield = summaries[name][seed]["scenes_with_yield"]
-            fde.setdefault(name, {})[seed] = _per_scene_fde(d / f"pred_{spec.evaluate.split}.npz", with_yield)
-    doc = aggregate(summaries, spec.baseline, fde)
-    doc.update(name=spec.name, missing=missing, spec=spec.to_dict())
+            fde.setdefault(name, {})[seed] = _run_fde(d, spec.evaluate.split, with_yield)
+    doc = aggregate(summaries, {n: spec.baseline_of(n) for n in spec.runs}, fde)
+    doc.update(baseline=spec.baseline, name=spec.name, missing=missing, spec=spec.to_dict())
     write_json_atomic(out / "summary.json", doc)  # no timings inside: same runs, same bytes
     write_json_atomic(out / "timings.json", _timings(out, summaries))
     write_text_atomic(out / "tables.md", render_tables(spec, doc))
@@ -259,10 +403,12 @@ COLUMNS: tuple[tuple[str, Any], ...] = (
     ("minJointADE [m]", (("metrics.min_joint_ade", "{:.3f}"),)),
     ("minJointFDE [m]", (("metrics.min_joint_fde", "{:.3f}"),)),
     ("minJointFDE vs baseline", "rel"),
+    ("× cv", (("vs_cv.min_joint_fde", "{:.2f}"),)),
     ("minFDE per agent [m]", (("metrics.min_fde", "{:.3f}"),)),
     ("scene NLL", (("metrics.scene_nll", "{:.1f}"),)),
     ("not-PD share (val)", (("not_pd_share.val", "{:.2f}"),)),
-    ("box coll. top-1", (("collisions.box_top1", "{:.3f}"),)),
+    ("box coll. top-1 / ground truth", (("collisions.box_top1", "{:.3f}"),
+                                        ("collisions.ground_truth", "{:.3f}"))),
     ("sampled coll. joint / marginal", (("collisions.sampled_joint_top1", "{:.3f}"),
                                         ("collisions.sampled_marginal_top1", "{:.3f}"))),
     ("follow ρ>0", (("signs.all.share_follow_pos", "{:.2f}"),)),
@@ -271,42 +417,139 @@ COLUMNS: tuple[tuple[str, Any], ...] = (
     ("cov. KB/scene", (("memory.cov_kb_per_scene", "{:.0f}"),)),
 )  # fmt: skip
 
+#: The columns against the ground-truth futures (rendered when a run of the table has them);
+#: ("skill", metric, format): the metric's value and, in brackets, its skill.
+FUTURES_COLUMNS: tuple[tuple[str, Any], ...] = (
+    ("run", None),
+    ("seeds", None),
+    ("futures NLL joint (skill)", ("skill", "futures_nll_joint", "{:.2f}")),
+    ("futures NLL marginal-product (skill)", ("skill", "futures_nll_marginal", "{:.2f}")),
+    ("energy score (skill)", ("skill", "futures_energy_score", "{:.2f}")),
+    ("expected minJointFDE [m] (skill)", ("skill", "futures_min_joint_fde", "{:.2f}")),
+    ("1σ coverage (0.393)", (("futures.metrics.futures_coverage_1sigma", "{:.2f}"),)),
+    ("ρ error", (("futures.metrics.futures_rho_error", "{:.3f}"),)),
+    ("ρ Pearson vs futures", (("rho_vs_futures.pearson", "{:.2f}"),)),
+    ("ρ sign agreement (significant)", (("rho_vs_futures.sign_agreement", "{:.2f}"),)),
+    ("yield, true ρ<0: predicted ρ<0", (("rho_vs_futures.yield_true_neg_pred_neg", "{:.2f}"),)),
+)
+
+#: Issue 13's goals: (label, stat key or "gain", comparison, threshold).
+GOALS: tuple[tuple[str, str, str, float], ...] = (
+    ("minJointFDE gain ≥ 10 %, CI excludes 0", "gain", "<=", -0.10),
+    ("sampled joint coll. ≤ ½ marginal-product", "collision_ratio", "<=", 0.5),
+    ("ρ Pearson vs futures ≥ 0.5", "rho_vs_futures.pearson", ">=", 0.5),
+    ("yield pairs, true ρ<0 predicted <0 ≥ 80 %", "rho_vs_futures.yield_true_neg_pred_neg", ">=", 0.8),
+)
+
+
+def _cells(name: str, e: dict[str, Any], columns: tuple[tuple[str, Any], ...]) -> list[str]:
+    cells = [name, str(len(e["seeds"]))]
+    for _, col in columns[2:]:
+        if col == "rel":
+            cells.append("—" if name == e["baseline"] else _rel(e, "all"))
+        elif col[0] == "skill":
+            _, metric, fmt = col
+            value = _ms(e["stats"], f"futures.metrics.{metric}", fmt)
+            cells.append(f"{value} ({_ms(e['stats'], f'futures.skill.{metric}', fmt)})")
+        else:
+            cells.append(" / ".join(_ms(e["stats"], key, fmt) for key, fmt in col))
+    return cells
+
+
+def _table(names: tuple[str, ...], runs: dict[str, Any], columns: tuple[tuple[str, Any], ...]) -> list[str]:
+    lines = ["| " + " | ".join(h for h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    for name in names:
+        if name not in runs:
+            lines.append(f"| {name} | 0 | " + " | ".join(["–"] * (len(columns) - 2)) + " |")
+        else:
+            lines.append("| " + " | ".join(_cells(name, runs[name], columns)) + " |")
+    return lines + [""]
+
+
+def _mean(e: dict[str, Any], key: str) -> float | None:
+    s = e["stats"].get(key)
+    return s["mean"] if s and s["n"] else None
+
+
+def goal_value(e: dict[str, Any], key: str) -> tuple[float | None, str]:
+    """The value a goal tests for one aggregated run, and how to show it (None: no data)."""
+    if key == "gain":
+        r = e["min_joint_fde_vs_baseline"].get("all") or {}
+        p = r.get("pooled") or {}
+        ps = r.get("per_seed") or {}
+        if not ps.get("n") or p.get("rel_hi") is None:
+            return None, "–"
+        # passes only when the seed mean gains >= 10 % and the pooled CI lies below 0
+        value = ps["mean"] if p["rel_hi"] < 0 else 0.0
+        return value, f"{100 * ps['mean']:+.1f} % [{100 * p['rel_lo']:+.1f}, {100 * p['rel_hi']:+.1f}]"
+    if key == "collision_ratio":
+        j, m = _mean(e, "collisions.sampled_joint_top1"), _mean(e, "collisions.sampled_marginal_top1")
+        if j is None or not m:
+            return None, "–"
+        return j / m, f"{j:.3f} / {m:.3f} = {j / m:.2f}"
+    v = _mean(e, key)
+    return v, "–" if v is None else f"{v:.2f}"
+
+
+def _goal_lines(spec: ExperimentSpec, runs: dict[str, Any]) -> list[str]:
+    """Pass/fail of every goal for every run that is not its own baseline and has the figures."""
+    rows = []
+    for name, e in runs.items():
+        if name == e["baseline"]:
+            continue
+        cells = []
+        for _, key, op, thr in GOALS:
+            v, shown = goal_value(e, key)
+            ok = None if v is None else (v <= thr if op == "<=" else v >= thr)
+            cells.append("–" if ok is None else f"{'PASS' if ok else 'FAIL'} ({shown})")
+        if any(c != "–" for c in cells):
+            data = ", ".join(spec.run_data(name))
+            rows.append(
+                f"| {name} vs {e['baseline']} | {len(e['seeds'])} | {data} | " + " | ".join(cells) + " |"
+            )
+    if not rows:
+        return []
+    head = "| run | seeds | data | " + " | ".join(g[0] for g in GOALS) + " |"
+    return [
+        "## Goals (issue 13)",
+        "",
+        "minJointFDE gain: per-seed mean of the paired relative difference to the baseline, in "
+        "brackets the pooled scene-bootstrap 95 % CI, which must lie below 0. Collisions: scenes "
+        f"whose K = {spec.evaluate.collision_samples} sampled joint futures (top-1 mode) collide, "
+        "over the same count from the product of the marginals. ρ: against the empirical ρ of "
+        "the test split's futures (`rho_vs_futures`). – : no data.",
+        "",
+        head,
+        "|" + "---|" * (3 + len(GOALS)),
+        *rows,
+        "",
+    ]
+
 
 def render_tables(spec: ExperimentSpec, doc: dict[str, Any]) -> str:
-    """Markdown tables (mean ± std over seeds) for the spec's tables, then per-family rows."""
+    """Markdown tables (mean ± std over seeds) for the spec's tables, then per-family rows, then goals."""
     runs = doc["runs"]
-    base = spec.baseline
     lines = [
         f"# Experiment `{spec.name}`",
         "",
         spec.description,
         "",
         f"Mean ± sample std over seeds {list(spec.seeds)} ({spec.evaluate.split} split); minJointFDE vs "
-        f"`{base}`: per-seed paired relative difference, mean ± std, and in brackets the 95 % paired "
-        "scene-bootstrap interval of the seed-averaged per-scene values.",
+        f"`{spec.baseline}` (or the run's own baseline): per-seed paired relative difference, mean ± std, "
+        "and in brackets the 95 % paired scene-bootstrap interval of the seed-averaged per-scene values. "
+        "× cv: minJointFDE over constant velocity's on the same scenes. Skill: 0 = constant velocity, "
+        "1 = futures-oracle.",
         "",
     ]
     if doc.get("missing"):
         lines += [f"Incomplete: {len(doc['missing'])} run(s) missing: {', '.join(doc['missing'])}.", ""]
     for t in spec.tables or (TableSpec("All runs", tuple(spec.runs)),):
-        title, names, note = t.title, t.runs, t.note
-        lines += [f"## {title}", ""]
-        if note:
-            lines += [note, ""]
-        lines += ["| " + " | ".join(h for h, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-        for name in names:
-            if name not in runs:
-                lines.append(f"| {name} | 0 | " + " | ".join(["–"] * (len(COLUMNS) - 2)) + " |")
-                continue
-            e = runs[name]
-            cells = [name, str(len(e["seeds"]))]
-            for _, col in COLUMNS[2:]:
-                if col == "rel":
-                    cells.append("—" if name == base else _rel(e, "all"))
-                else:
-                    cells.append(" / ".join(_ms(e["stats"], key, fmt) for key, fmt in col))
-            lines.append("| " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += [f"## {t.title}", ""]
+        if t.note:
+            lines += [t.note, ""]
+        lines += _table(t.runs, runs, COLUMNS)
+        if any(runs.get(n, {}).get("stats", {}).get("futures.num_scenes") for n in t.runs):
+            lines += ["Against the ground-truth futures:", ""] + _table(t.runs, runs, FUTURES_COLUMNS)
     families = list(
         dict.fromkeys(
             f for e in runs.values() for k in e["stats"] if k.startswith("scopes.") for f in [k.split(".")[1]]
@@ -322,7 +565,11 @@ def render_tables(spec: ExperimentSpec, doc: dict[str, Any]) -> str:
         for name, e in runs.items():
             cells = []
             for f in families:
-                cells += [_ms(e["stats"], f"scopes.{f}.min_joint_fde"), "—" if name == base else _rel(e, f)]
+                cells += [
+                    _ms(e["stats"], f"scopes.{f}.min_joint_fde"),
+                    "—" if name == e["baseline"] else _rel(e, f),
+                ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += _goal_lines(spec, runs)
     return "\n".join(lines)

@@ -142,6 +142,25 @@ def _reduce(vals: list[float]) -> list[float]:
     return t.tolist()
 
 
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """The torch device of a training run.
+
+    ``auto``: CUDA when available (and not under ``torchrun``, whose gloo DDP stays on the
+    CPU), else the CPU; ``cpu``; ``cuda`` (UserError when no CUDA device is visible). The
+    device is not part of the run's config: a run may be resumed on another device.
+    """
+    if name not in DEVICES:
+        raise UserError(f"--device must be one of {DEVICES}, got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda: no CUDA device is available (use --device cpu or auto)")
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    use_cuda = name == "cuda" or (name == "auto" and not distributed and torch.cuda.is_available())
+    return torch.device("cuda" if use_cuda else "cpu")
+
+
 def train(
     cfg: TrainConfig,
     train_scenes: Sequence[Scene],
@@ -149,12 +168,16 @@ def train(
     out_dir: str | Path,
     dataset_id: str = "",
     resume: bool = True,
+    device: str = "auto",
 ) -> TrainResult:
     """Train ``cfg.model`` on scenes; see the module docstring for the run directory.
 
+    ``device``: ``auto`` (CUDA when available), ``cpu`` or ``cuda`` (:func:`resolve_device`);
+    parameters are initialised on the CPU either way, so a seed gives the same initial weights.
     Under ``torchrun`` (WORLD_SIZE > 1) a gloo process group is created if none exists,
     batches are sharded by rank and gradients averaged by DDP; only rank 0 writes files.
     """
+    dev = resolve_device(device)
     torch.set_num_threads(cfg.num_threads)
     own_group = False
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
@@ -162,7 +185,7 @@ def train(
         own_group = True
     try:
         with flush_denormals():
-            return _train(cfg, train_scenes, val_scenes, Path(out_dir), dataset_id, resume)
+            return _train(cfg, train_scenes, val_scenes, Path(out_dir), dataset_id, resume, dev)
     finally:
         if own_group:
             dist.destroy_process_group()
@@ -206,6 +229,7 @@ def _train(
     out: Path,
     dataset_id: str,
     resume: bool,
+    dev: torch.device,
 ) -> TrainResult:
     from tqdm import tqdm
 
@@ -214,7 +238,7 @@ def _train(
     val_ds = SceneDataset(val_scenes, cfg.max_lanes, cfg.max_lane_points) if len(val_scenes) else None
     _check_protocol(cfg.model, train_ds)
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model)
+    model = build_model(cfg.model).to(dev)  # initialised on the CPU, then moved
     opt_cls = torch.optim.SGD if cfg.optimizer == "sgd" else torch.optim.Adam
     opt = opt_cls(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
@@ -257,7 +281,7 @@ def _train(
         n_ok, n_not_pd, n_cov, skipped_epoch = 0, 0, 0, 0
         bar = tqdm(batches, desc=f"epoch {epoch}", disable=not (cfg.progress and rank == 0), leave=False)
         for idx in bar:
-            batch = collate_scenes([train_ds[i] for i in idx])
+            batch = collate_scenes([train_ds[i] for i in idx]).to(dev)
             pred = net(batch)
             lo = multimode_loss(pred, batch.future, batch.future_valid, weights)
             finite = float(torch.isfinite(lo.total).item())
@@ -286,7 +310,7 @@ def _train(
         train_stats = {f"train_{k}": reduced[i] / n_ok_all for i, k in enumerate(sums)}
         train_stats["train_not_pd_share"] = reduced[6] / max(reduced[7], 1)
         skipped += int(reduced[8])
-        val_stats = evaluate_loss(model, val_ds, cfg) if val_ds is not None else {}
+        val_stats = evaluate_loss(model, val_ds, cfg, dev) if val_ds is not None else {}
         score = val_stats.get("val_loss", train_stats["train_loss"])
         record = {
             "epoch": epoch,
@@ -341,8 +365,11 @@ def mixture_nll(log_lik: torch.Tensor, log_probs: torch.Tensor, batch: SceneBatc
 
 
 @torch.no_grad()
-def evaluate_loss(model: Predictor, ds: SceneDataset, cfg: TrainConfig) -> dict[str, float]:
-    """Validation loss, NLL term, mixture NLL and minJointADE/FDE (scene means), sharded over ranks."""
+def evaluate_loss(
+    model: Predictor, ds: SceneDataset, cfg: TrainConfig, device: torch.device | str = "cpu"
+) -> dict[str, float]:
+    """Validation loss, NLL term, mixture NLL and minJointADE/FDE (scene means), sharded over ranks;
+    batches are moved to ``device`` (the model's)."""
     rank, world = _dist_info()
     model.eval()
     idx = list(range(rank, len(ds), world))
@@ -358,7 +385,7 @@ def evaluate_loss(model: Predictor, ds: SceneDataset, cfg: TrainConfig) -> dict[
         "cov": 0.0,
     }
     for i in range(0, len(idx), cfg.batch_size):
-        batch = collate_scenes([ds[j] for j in idx[i : i + cfg.batch_size]])
+        batch = collate_scenes([ds[j] for j in idx[i : i + cfg.batch_size]]).to(device)
         pred = model(batch)
         lo = multimode_loss(pred, batch.future, batch.future_valid, cfg.loss_weights)
         ade, fde, ok = batch_joint_errors(pred, batch)

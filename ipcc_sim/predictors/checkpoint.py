@@ -104,7 +104,8 @@ def predict_scenes_counted(
 
     if not scenes:
         raise UserError("no scenes to predict")
-    model.eval()
+    if model.training:  # eval() walks every submodule: 0.3 ms of a 20 ms closed-loop prediction
+        model.eval()
     ds = SceneDataset(scenes, max_lanes, max_lane_points)
     cfg = getattr(model, "cfg", None)
     p = ds.protocol

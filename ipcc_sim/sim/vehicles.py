@@ -127,9 +127,10 @@ class SimVehicle(IDMVehicle):
             if acc < self.COMFORT_ACC_MIN:
                 noisy = min(noisy, acc)  # noise never softens emergency braking
             self.action["acceleration"] = float(np.clip(noisy, min(-self.ACC_MAX, acc), self.ACC_MAX))
-        if self.accel_noise:
+        if self.accel_noise:  # Monte Carlo rollouts; emergency braking is not clipped back to -ACC_MAX
+            acc = float(self.action["acceleration"])
             self.action["acceleration"] = float(
-                np.clip(self.action["acceleration"] + self.accel_noise, -self.ACC_MAX, self.ACC_MAX)
+                np.clip(acc + self.accel_noise, min(-self.ACC_MAX, acc), self.ACC_MAX)
             )
 
     def _emergency_braking(self, idm: float, interaction: float) -> float:

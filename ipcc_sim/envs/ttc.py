@@ -10,32 +10,6 @@ TTC_HORIZON = 5.0  # [s] look-ahead; "no conflict" reads as this value
 TTC_STEP = 0.1  # [s]
 
 
-def time_to_collision(
-    ego_pos: np.ndarray,
-    ego_vel: np.ndarray,
-    ego_yaw: float,
-    ego_size: tuple[float, float],
-    pos: np.ndarray,
-    vel: np.ndarray,
-    yaw: np.ndarray,
-    length: np.ndarray,
-    width: np.ndarray,
-    front_only: bool = False,
-) -> float:
-    """First time [s] within TTC_HORIZON at which the ego's box, moving at constant velocity,
-    overlaps a neighbour's constant-velocity box by > EPS (headings held); TTC_HORIZON when none.
-
-    Args:
-        ego_pos, ego_vel: (2,) [m], [m/s]; ego_yaw [rad]; ego_size (length, width) [m].
-        pos, vel: (n, 2) neighbours [m], [m/s]; yaw, length, width: (n,).
-        front_only: consider only neighbours whose centre is ahead of the ego's front
-            half-length (nuPlan's TTC counts tracks in front; lateral ones only during lane
-            changes, not modelled here).
-    """
-    every, front = times_to_collision(ego_pos, ego_vel, ego_yaw, ego_size, pos, vel, yaw, length, width)
-    return front if front_only else every
-
-
 def times_to_collision(
     ego_pos: np.ndarray,
     ego_vel: np.ndarray,
@@ -47,8 +21,18 @@ def times_to_collision(
     length: np.ndarray,
     width: np.ndarray,
 ) -> tuple[float, float]:
-    """(TTC with every neighbour, TTC with those ahead only) [s], both as :func:`time_to_collision`,
-    from one penetration test of the n neighbours over the horizon."""
+    """(TTC with every neighbour, TTC with those ahead only) [s], from one penetration test of the
+    n neighbours over the horizon: the first time within TTC_HORIZON at which the ego's box,
+    moving at constant velocity, overlaps a neighbour's constant-velocity box by > EPS (headings
+    held); TTC_HORIZON when none.
+
+    Args:
+        ego_pos, ego_vel: (2,) [m], [m/s]; ego_yaw [rad]; ego_size (length, width) [m].
+        pos, vel: (n, 2) neighbours [m], [m/s]; yaw, length, width: (n,).
+
+    "Ahead" = the neighbour's centre is ahead of the ego's front half-length (nuPlan's TTC counts
+    tracks in front; lateral ones only during lane changes, not modelled here).
+    """
     pos = np.asarray(pos, np.float64).reshape(-1, 2)
     if not len(pos):
         return TTC_HORIZON, TTC_HORIZON

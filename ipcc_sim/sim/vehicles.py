@@ -84,7 +84,8 @@ class SimVehicle(IDMVehicle):
         return acc
 
     def _interaction_term(self, front) -> float:
-        """The braking [m/s2] the IDM's interaction term asks for behind ``front`` (0 without one)."""
+        """The braking [m/s2] the IDM's interaction term asks for behind ``front`` (0 without one):
+        the term highway-env's ``IDMVehicle.acceleration`` subtracts, which it does not return."""
         if front is None:
             return 0.0
         d = self.lane_distance_to(front)

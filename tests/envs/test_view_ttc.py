@@ -6,7 +6,7 @@ import pytest
 
 from ipcc_sim.envs import register_envs
 from ipcc_sim.envs.observation import clip_to, observation_space
-from ipcc_sim.envs.ttc import TTC_HORIZON, time_to_collision, times_to_collision
+from ipcc_sim.envs.ttc import TTC_HORIZON, times_to_collision
 
 register_envs()
 EGO = (np.zeros(2), np.array([10.0, 0.0]), 0.0, (5.0, 2.0))  # at the origin, 10 m/s along +x
@@ -26,8 +26,6 @@ def test_front_ttc_counts_only_the_vehicles_ahead():
     behind, ahead = (-15.0, 20.0), (25.0, 5.0)
     every, front = times_to_collision(*EGO, *_boxes(behind, ahead))
     assert every == pytest.approx(1.1) and front == pytest.approx(4.1)  # first step past touching
-    assert time_to_collision(*EGO, *_boxes(behind, ahead)) == every
-    assert time_to_collision(*EGO, *_boxes(behind, ahead), front_only=True) == front
     assert times_to_collision(*EGO, *_boxes(behind)) == (pytest.approx(1.1), TTC_HORIZON)
     assert times_to_collision(*EGO, *_boxes()) == (TTC_HORIZON, TTC_HORIZON)
 

@@ -31,6 +31,11 @@ def _oracle(name: str, overrides: dict) -> Planner:
     return OraclePlanner(sampling_config({"num_samples": 1, **overrides}))
 
 
+#: Bumped when a planner decides differently on the same observation (closed-loop results files
+#: record it and refuse to mix versions). 2: the conditional planners treat the ego's plan as an
+#: intervention, leaving its leaders' prediction alone (``SamplingConfig.condition_leaders``).
+PLANNERS_VERSION = 2
+
 #: planner name -> factory taking that name, in report order
 PLANNER_FACTORIES: Registry[Callable[[str, dict], Planner]] = Registry("policy")
 PLANNER_FACTORIES.add("idm", _idm)
@@ -64,4 +69,4 @@ def make_planner(name: str, overrides: dict | None = None) -> Planner:
     return PLANNER_FACTORIES.get(name)(name, dict(overrides or {}))
 
 
-__all__ = ["PLANNERS", "PLANNER_FACTORIES", "Planner", "make_action", "make_planner"]
+__all__ = ["PLANNERS", "PLANNERS_VERSION", "PLANNER_FACTORIES", "Planner", "make_action", "make_planner"]

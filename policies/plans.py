@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ipcc_sim.envs.ego import ACC_MAX, ACC_MIN, EGO_MAX_SPEED, LANE_KEEP, LANE_LEFT, LANE_RIGHT
+from ipcc_sim.envs.lanes import LanePath
 from ipcc_sim.envs.view import PlannerView
 
 LATERAL_TAU = 1.0  # [s] time constant of the lateral convergence onto the target lane
@@ -24,6 +25,7 @@ class EgoPlans:
         target: (C,) target acceleration [m/s2]; acceleration: (C,) the first step's acceleration
             (the action) [m/s2]; profile: (C, F) acceleration per step [m/s2]; lane: (C,) int lane code.
         position: (C, F, 2) [m]; yaw: (C, F) [rad]; distance: (C,) path length covered [m].
+        paths: the lanes' reference paths the plans follow (one per lane code used).
     """
 
     target: np.ndarray
@@ -33,6 +35,7 @@ class EgoPlans:
     position: np.ndarray
     yaw: np.ndarray
     distance: np.ndarray
+    paths: tuple[LanePath, ...] = ()
 
 
 def acceleration_profiles(a0: float, targets: np.ndarray, dt: float, steps: int, jerk_max: float = JERK_MAX):
@@ -63,10 +66,12 @@ def candidate_plans(
     length = float(s.max()) + 5.0
     codes = [LANE_KEEP] + ([LANE_LEFT, LANE_RIGHT] if lane_changes else [])
     out: dict[str, list] = {k: [] for k in ("target", "acc", "profile", "lane", "pos", "yaw", "dist")}
+    paths = []
     for code in codes:
         path = view.lane_path(code, length)
         if path is None:
             continue
+        paths.append(path)
         lat = path.lateral * np.exp(-tau / LATERAL_TAU)  # (F,)
         for k, a in enumerate(targets):
             x = np.interp(s[k], path.arc, path.points[:, 0])
@@ -88,4 +93,5 @@ def candidate_plans(
         position=np.asarray(out["pos"]).reshape(-1, F, 2),
         yaw=np.asarray(out["yaw"]).reshape(-1, F),
         distance=np.asarray(out["dist"]),
+        paths=tuple(paths),
     )

@@ -24,6 +24,7 @@ from ipcc_sim.errors import UserError
 from ipcc_sim.gaussian.arrays import agent_block, agent_coords
 from ipcc_sim.gaussian.conditioning import SIGMA_PLAN, condition_on_plans, shrink_cross
 from policies.base import Planner, make_action
+from policies.leaders import leader_mask
 from policies.plans import JERK_MAX, EgoPlans, candidate_plans
 from policies.scoring import discounted_risk, ego_half_size, hit_steps, plan_collision_risk, reach_squared
 
@@ -71,6 +72,10 @@ class SamplingConfig:
             (None: each of its steps, ``gaussian.conditioning.condition_on_plans``).
         cross_scale: λ in [0, 1] multiplying the predicted ego–neighbour cross-covariance before
             conditioning (``gaussian.conditioning.shrink_cross``; 1 = the predictor's own).
+        condition_leaders: also condition the ego's leaders (``policies.leaders``: ahead in one
+            of its lanes; they do not look back) on its plan. False (default): the plan is an
+            intervention and the leaders keep their predicted distribution; True: plain
+            conditioning of every neighbour, the planner of simulator version 4's study.
         horizon_steps: plan length (<= the prediction's F).
         margin: (length, width) safety inflation of the ego's box [m].
         discount: per-step weight of later collisions in the risk.
@@ -86,6 +91,7 @@ class SamplingConfig:
     sigma_plan: float = SIGMA_PLAN  # [m]
     evidence_steps: float | None = EVIDENCE_STEPS
     cross_scale: float = CROSS_SCALE
+    condition_leaders: bool = False
     horizon_steps: int = 30
     margin: tuple[float, float] = (1.0, 0.4)  # [m]
     discount: float = 0.97
@@ -215,9 +221,14 @@ class SamplingPlanner(Planner):
             cov = marginal_blocks(cov)
         elif cfg.cross_scale != 1.0:
             cov = shrink_cross(cov, EGO_COORDS, cfg.cross_scale)
+        unaffected = None  # the leaders' coordinates in the joint: do(plan) leaves them alone
+        if cfg.source == "joint" and not cfg.condition_leaders:
+            nb = obs["neighbours"][idx].astype(np.float64)
+            lead = leader_mask(nb[:, [DX_COL, DY_COL]] + origin, nb[:, HEADING_COL], plans.paths)
+            unaffected = 2 + agent_coords(np.flatnonzero(lead))
         plan_rel = plans.position - origin  # (C, F, 2)
         mean_o, cov_o, post = condition_on_plans(
-            mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan, cfg.evidence_steps
+            mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan, cfg.evidence_steps, unaffected
         )
         noise = np.zeros((Mp, F, 2 * n, K))
         if n:
@@ -314,6 +325,8 @@ class SamplingPlanner(Planner):
 
 #: Columns of the neighbours' length and width [m] in ``obs["neighbours"]``.
 LENGTH_COL, WIDTH_COL = NEIGHBOUR_FEATURES.index("length"), NEIGHBOUR_FEATURES.index("width")
+#: Columns of the neighbours' offset from the ego [m] and heading [rad] in ``obs["neighbours"]``.
+DX_COL, DY_COL, HEADING_COL = (NEIGHBOUR_FEATURES.index(k) for k in ("dx", "dy", "heading"))
 
 
 def _sizes(obs: dict, mask: np.ndarray) -> np.ndarray:

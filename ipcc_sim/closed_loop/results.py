@@ -20,10 +20,12 @@ from ipcc_sim.errors import UserError
 #: cannot be resumed from (``predictor_sha256``: the checkpoint file's bytes, None for cv/ca;
 #: ``planner_config``: the planners' SamplingConfig overrides; ``simulator_version``:
 #: ``ipcc_sim.generation.dataset.SIMULATOR_VERSION``, whose bump means the NPCs drive
-#: differently), with the value a file written before a setting existed stands for (None: a
-#: results file from before simulator version 4 does not say which simulator wrote it).
+#: differently; ``planners_version``: ``policies.PLANNERS_VERSION``, whose bump means a planner
+#: decides differently on the same observation), with the value a file written before a setting
+#: existed stands for (None: a results file from before simulator version 4 does not say which
+#: simulator wrote it; 1: every file from before planners had a version was written by version 1).
 RUN_KEYS = {"predictor": None, "predictor_sha256": None, "max_steps": None, "interaction": "none",
-            "planner_config": {}, "simulator_version": None}  # fmt: skip
+            "planner_config": {}, "simulator_version": None, "planners_version": 1}  # fmt: skip
 #: Least time between two partial saves of a running sweep [s] (the final save is always made).
 SAVE_EVERY_S = 10.0
 #: Fields every episode record has.

@@ -160,7 +160,7 @@ def run_sweep(
     kept and only the missing ones run (UserError if it was written under other run settings).
     ``planner_config``: SamplingConfig field overrides for every sampling planner and the oracle.
     """
-    from policies import PLANNERS, make_planner
+    from policies import PLANNERS, PLANNERS_VERSION, make_planner
 
     planner_config = dict(planner_config or {})
     for p in planners:
@@ -173,7 +173,7 @@ def run_sweep(
               "episodes_per_seed": episodes, "predictor": predictor,
               "predictor_sha256": predictor_sha256(predictor), "max_steps": max_steps,
               "interaction": interaction, "planner_config": planner_config,
-              "simulator_version": SIMULATOR_VERSION}  # fmt: skip
+              "simulator_version": SIMULATOR_VERSION, "planners_version": PLANNERS_VERSION}  # fmt: skip
     records = load_records(out, config) if out is not None and Path(out).exists() else []
     done = {record_key(r) for r in records}
     # episode-major, so that a sweep stopped early leaves whole sets of paired episodes

@@ -13,6 +13,21 @@ Every solve goes through a Cholesky factor of S; mode weights are normalised in 
 a block-diagonal Σ (Σ_oe = 0) only the weights change. The predictions' covariances are per
 future step (no coupling across steps), so a plan over F steps conditions each step on its own
 ego position and the plan likelihood is the product over steps.
+
+A plan is something the ego *chooses*, not something it is seen to do: an intervention
+do(x_e), not an observation. The two differ for the agents whose driving does not depend on the
+ego — its leaders, who do not look back. Conditioning tells them "the ego accelerates, so the
+car ahead must have sped up" (the correlation a follower's reaction leaves in logged data);
+under do(x_e) they keep their prior. With those "unaffected" coordinates u and the rest r (the
+agents that may react to the ego and to u), the intervened joint over [u; r] is
+
+    u ~ N(μ_u, Σ_uu),   r | u ~ N(μ_r + G_e (x_e − μ_e) + G_u (u − μ_u), Σ_r|eu),
+    [G_e G_u] = Σ_r,[e u] S⁻¹,   S = Σ_[e u] + diag(σ_plan² I, σ_u² I)
+
+(σ_u = UNAFFECTED_TOLERANCE, a numerical jitter: in one sample u is known exactly), i.e. mean
+[μ_u; μ_r + G_e (x_e − μ_e)] and covariance [[Σ_uu, Σ_uu G_uᵀ], [G_u Σ_uu, G_u Σ_uu G_uᵀ +
+Σ_r|eu]] — plain conditioning when u is empty or independent of the ego. It is exact for a
+linear-Gaussian structural model in which u does not depend on the ego.
 """
 
 from __future__ import annotations
@@ -25,6 +40,9 @@ from ipcc_sim.errors import UserError
 
 #: Default plan tolerance [m]: the ego tracks its plan to about this accuracy.
 SIGMA_PLAN = 0.5  # [m]
+#: Tolerance of the unaffected agents' coordinates in the intervention [m]: a numerical jitter
+#: that keeps S positive definite (within one sample their positions are known exactly).
+UNAFFECTED_TOLERANCE = 0.01  # [m]
 
 
 @dataclass(frozen=True)
@@ -63,14 +81,15 @@ class ConditionalGain:
 
 
 def conditional_gain(
-    mean: np.ndarray, cov: np.ndarray, ego: np.ndarray, sigma_plan: float = SIGMA_PLAN
+    mean: np.ndarray, cov: np.ndarray, ego: np.ndarray, sigma_plan: float | np.ndarray = SIGMA_PLAN
 ) -> ConditionalGain:
     """Factor a batch of joint Gaussians for conditioning on the coordinates ``ego``.
 
     Args:
         mean: (..., D) joint means; cov: (..., D, D) joint covariances (symmetric PSD).
-        ego: (E,) int indices of the ego's coordinates in D.
-        sigma_plan: plan tolerance σ_plan > 0 [same unit as the coordinates].
+        ego: (E,) int indices of the conditioning coordinates in D.
+        sigma_plan: plan tolerance σ_plan > 0 [same unit as the coordinates], one for all or (E,)
+            one per conditioning coordinate.
 
     Returns:
         The ConditionalGain; ``.mean(plan)`` and ``.log_likelihood(plan)`` finish the job.
@@ -81,14 +100,15 @@ def conditional_gain(
     mean, cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
     D = mean.shape[-1]
     ego = np.asarray(ego, dtype=np.int64).reshape(-1)
-    if sigma_plan <= 0:
+    sigma = np.broadcast_to(np.asarray(sigma_plan, np.float64), ego.shape)
+    if not np.all(sigma > 0):
         raise UserError(f"conditioning: sigma_plan must be > 0, got {sigma_plan}")
     if cov.shape[-2:] != (D, D):
         raise UserError(f"conditioning: cov {cov.shape} does not match mean {mean.shape}")
     if len(ego) == 0 or len(set(ego.tolist())) != len(ego) or ego.min() < 0 or ego.max() >= D:
         raise UserError(f"conditioning: ego indices {ego.tolist()} must be distinct and in [0, {D})")
     others = np.setdiff1d(np.arange(D), ego)
-    s_ee = cov[..., ego[:, None], ego[None, :]] + sigma_plan**2 * np.eye(len(ego))
+    s_ee = cov[..., ego[:, None], ego[None, :]] + np.diag(sigma**2)
     s_oe = cov[..., others[:, None], ego[None, :]]  # (..., Do, E)
     s_oo = cov[..., others[:, None], others[None, :]]
     L = np.linalg.cholesky(0.5 * (s_ee + np.swapaxes(s_ee, -1, -2)))  # S ⪰ σ² I: always PD
@@ -169,6 +189,7 @@ def condition_on_plans(
     ego: np.ndarray,
     sigma_plan: float = SIGMA_PLAN,
     evidence_steps: float | None = None,
+    unaffected: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Condition a per-step joint Gaussian mixture on each of C candidate ego plans.
 
@@ -179,6 +200,10 @@ def condition_on_plans(
     future for all steps (``sample_futures(steps="shared")``) treats the steps as one
     observation, and summing T of them makes the posterior T times too sharp.
 
+    ``unaffected`` coordinates (agents that do not react to the ego) are not conditioned: the
+    result is the intervention do(plan) of the module docstring, and plain conditioning when
+    it is None or empty. The mode weights are the same either way.
+
     Args:
         means: (M, T, D) joint means per mode and step; cov: (M, T, D, D).
         probs: (M,) mode probabilities (zeros allowed, not all zero).
@@ -186,10 +211,12 @@ def condition_on_plans(
         ego: (E,) ego coordinate indices in D.
         sigma_plan: plan tolerance [m].
         evidence_steps: None, or the number of independent observations the plan counts as (> 0).
+        unaffected: (U,) coordinate indices in D, disjoint from ``ego``, or None.
 
     Returns:
-        mean_o (C, M, T, Do) conditional means of the other coordinates, cov_o (M, T, Do, Do)
-        conditional covariances (the same for every plan), post (C, M) mode posteriors.
+        mean_o (C, M, T, Do) the other coordinates' means given the plan (Do = D − E, in index
+        order), cov_o (M, T, Do, Do) their covariances (the same for every plan), post (C, M)
+        mode posteriors.
     """
     means, cov, probs = np.asarray(means, np.float64), np.asarray(cov, np.float64), np.asarray(probs)
     M, T, D = means.shape
@@ -205,12 +232,43 @@ def condition_on_plans(
         raise UserError(f"conditioning: evidence_steps must be > 0 or None, got {evidence_steps}")
     g = conditional_gain(means, cov, ego, sigma_plan)  # batch (M, T)
     x = plans[:, None]  # (C, 1, T, E) -> broadcasts against (M, T)
-    mean_o = g.mean(x)  # (C, M, T, Do)
     step_ll = g.log_likelihood(x)  # (C, M, T)
     log_lik = step_ll.sum(-1) if evidence_steps is None else evidence_steps * step_ll.mean(-1)  # (C, M)
     with np.errstate(divide="ignore"):
         log_prior = np.log(probs)
-    return mean_o, g.cov, mode_posterior(log_prior[None], log_lik)
+    post = mode_posterior(log_prior[None], log_lik)
+    u = np.asarray([] if unaffected is None else unaffected, dtype=np.int64).reshape(-1)
+    if len(u) == 0:
+        return g.mean(x), g.cov, post
+    if np.isin(u, g.ego).any() or len(set(u.tolist())) != len(u) or u.min() < 0 or u.max() >= D:
+        raise UserError(
+            f"conditioning: unaffected indices {u.tolist()} must be distinct, in [0, {D}) and not the ego's"
+        )
+    mean_o, cov_o = _intervene(means, cov, g, x, u, sigma_plan)
+    return mean_o, cov_o, post
+
+
+def _intervene(
+    means: np.ndarray, cov: np.ndarray, g: ConditionalGain, x: np.ndarray, u: np.ndarray, sigma_plan: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """mean_o (C, M, T, Do), cov_o (M, T, Do, Do) of do(x_e = x) over g.others, the coordinates
+    ``u`` keeping their prior (module docstring); ``g`` the ego-only factorisation."""
+    E = len(g.ego)
+    tol = np.concatenate([np.full(E, sigma_plan, np.float64), np.full(len(u), UNAFFECTED_TOLERANCE)])
+    h = conditional_gain(means, cov, np.concatenate([g.ego, u]), tol)  # h.others: the reacting r
+    g_e, g_u = h.gain[..., :E], h.gain[..., E:]  # (M, T, R, E), (M, T, R, U)
+    s_uu = cov[..., u[:, None], u[None, :]]  # (M, T, U, U)
+    c_ru = g_u @ s_uu  # (M, T, R, U)
+    c_rr = c_ru @ np.swapaxes(g_u, -1, -2) + h.cov
+    iu, ir = np.searchsorted(g.others, u), np.searchsorted(g.others, h.others)  # positions in Do
+    mean_o = np.broadcast_to(g.mean_o, x.shape[:1] + g.mean_o.shape).copy()  # (C, M, T, Do)
+    mean_o[..., ir] = h.mean_o + np.einsum("...re,...e->...r", g_e, x - h.mean_e[..., :E])
+    cov_o = np.zeros(g.cov.shape)
+    cov_o[..., iu[:, None], iu[None, :]] = s_uu
+    cov_o[..., ir[:, None], iu[None, :]] = c_ru
+    cov_o[..., iu[:, None], ir[None, :]] = np.swapaxes(c_ru, -1, -2)
+    cov_o[..., ir[:, None], ir[None, :]] = 0.5 * (c_rr + np.swapaxes(c_rr, -1, -2))
+    return mean_o, cov_o
 
 
 def _solve_lower(L: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -291,6 +291,27 @@ def test_results_record_the_simulator_version_and_refuse_another_versions_file(t
         run_sweep(out=old, **kw)
 
 
+def test_results_record_the_planners_version_and_refuse_another_versions_file(tmp_path, monkeypatch):
+    import policies
+    from ipcc_sim.errors import UserError
+
+    kw = dict(families=["follow"], planners=["idm"], seeds=[0], episodes=1, max_steps=5)
+    out = tmp_path / "r.json"
+    run_sweep(out=out, **kw)
+    res = json.loads(out.read_text())
+    assert res["config"]["planners_version"] == policies.PLANNERS_VERSION
+    monkeypatch.setattr(policies, "PLANNERS_VERSION", policies.PLANNERS_VERSION + 1)
+    with pytest.raises(UserError, match=f"planners_version={policies.PLANNERS_VERSION - 1}, this run"):
+        run_sweep(out=out, **kw)
+    # a file from before planners had a version was written by version 1: refused by version 2 on
+    monkeypatch.setattr(policies, "PLANNERS_VERSION", 2)
+    del res["config"]["planners_version"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(res))
+    with pytest.raises(UserError, match="planners_version=1, this run has planners_version=2"):
+        run_sweep(out=old, **kw)
+
+
 def test_results_record_the_checkpoints_sha256():
     import hashlib
 

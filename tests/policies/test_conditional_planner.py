@@ -157,3 +157,64 @@ def test_planner_overrides_reach_the_config_and_unknown_fields_are_refused():
         make_planner("sampling-conditional", {"cross_scal": 0.5})
     with pytest.raises(UserError, match=r"cross_scale must be in \[0, 1\]"):
         make_planner("sampling-conditional", {"cross_scale": 2.0})
+
+
+def _straight_path(length=120.0):
+    from ipcc_sim.envs.lanes import LanePath
+
+    x = np.arange(0.0, length + 1e-9, 1.0)
+    return LanePath(np.stack([x, np.zeros_like(x)], -1), np.zeros_like(x), x.copy(), 0.0)
+
+
+def test_leaders_are_the_neighbours_ahead_along_a_lane_the_ego_may_drive():
+    from policies.leaders import leader_mask
+
+    pos = np.array([[20.0, 0.5], [-15.0, 0.0], [20.0, 4.0], [30.0, 0.0], [300.0, 0.0]])
+    heading = np.array([0.0, 0.0, 0.0, np.pi / 2, 0.0])  # ahead, behind, next lane, crossing, far
+    np.testing.assert_array_equal(leader_mask(pos, heading, [_straight_path()]), [1, 0, 0, 0, 0])
+    assert not leader_mask(pos, heading, []).any()  # no lanes known: nobody is a leader
+
+
+def _leader_obs(rho=0.8):
+    """One mode over [ego; a leader 20 m ahead in the ego's lane] whose x correlates with the
+    ego's x by ``rho`` (the follower's reaction that logged data carries)."""
+    M = 1
+    s = 0.3 + 1.0 * T
+    nb = np.zeros((M, N, F, 2))
+    nb[0, 0, :, 0] = 20.0 + 10.0 * T
+    ego = np.zeros((M, F, 2))
+    ego[0, :, 0] = _ego_x(0.0)
+    cov = np.broadcast_to(np.eye(2 * N), (M, F, 2 * N, 2 * N)).copy()
+    cov[:, :, :2, :2] = (s**2)[:, None, None] * np.eye(2)
+    cross = np.zeros((M, F, 2, 2 * N))
+    cross[:, :, 0, 0] = rho * s**2  # ego x vs leader x
+    neighbours = np.zeros((N, 8))
+    neighbours[0] = [20.0, 0.0, 0.0, 10.0, 10.0, 0.0, 4.5, 1.9]
+    return {
+        "neighbours": neighbours.astype(np.float32),
+        "neighbour_mask": np.array([1, 0], np.int8),
+        "pred_means": nb.astype(np.float32),
+        "pred_yaw": np.zeros((M, N, F), np.float32),
+        "pred_cov": cov.astype(np.float32),
+        "pred_probs": np.ones(M, np.float32),
+        "pred_ego_means": ego.astype(np.float32),
+        "pred_ego_cov": np.broadcast_to((s**2)[:, None, None] * np.eye(2), (M, F, 2, 2)).astype(np.float32),
+        "pred_ego_cross": cross.astype(np.float32),
+    }
+
+
+def test_an_accelerating_plan_does_not_push_the_leader_away_unless_leaders_are_conditioned():
+    from dataclasses import replace
+
+    obs = _leader_obs()
+    plans = replace(_plans([2.0]), paths=(_straight_path(),))
+    prior_end = 20.0 + 10.0 * T[-1]
+    ends = {}
+    for cond in (False, True):
+        samples, _, _, _, _ = _planner(condition_leaders=cond).conditional_futures(obs, _view(), plans)
+        ends[cond] = samples[0, :, 0, 0, -1, 0].mean()  # the leader's mean x at the horizon
+    assert ends[False] == pytest.approx(prior_end, abs=0.1)  # do(plan): the leader drives on as predicted
+    assert ends[True] > prior_end + 2.0  # conditioning: "the ego speeds up, so the leader must have"
+    # without lanes in the plans nobody is a leader: the old behaviour
+    samples, _, _, _, _ = _planner().conditional_futures(obs, _view(), _plans([2.0]))
+    assert samples[0, :, 0, 0, -1, 0].mean() == pytest.approx(ends[True], abs=1e-9)

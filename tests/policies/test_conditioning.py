@@ -153,3 +153,47 @@ def test_evidence_steps_counts_the_plan_as_that_many_observations():
     assert probs[0] < as_one[0, 0] < summed[0, 0]  # the same direction, less sharp
     with pytest.raises(UserError, match="evidence_steps"):
         condition_on_plans(means, cov, probs, plan, EGO, evidence_steps=0.0)
+
+
+def _sem_joint():
+    """A linear-Gaussian structural model over x of [ego, leader, reactor] (y independent):
+    leader = z1, ego = 0.8 leader + 0.6 z2 (it follows), reactor = 0.5 ego + 0.4 leader + 0.5 z3.
+    Coordinates [ego x, ego y, leader x, leader y, reactor x, reactor y]; one mode, one step."""
+    B = np.zeros((6, 6))  # x = B x + N z
+    B[0, 2], B[4, 0], B[4, 2] = 0.8, 0.5, 0.4
+    N = np.diag([0.6, 0.5, 1.0, 0.5, 0.5, 0.5])
+    A = np.linalg.solve(np.eye(6) - B, N)
+    return np.zeros((1, 1, 6)), (A @ A.T)[None, None], np.ones(1)
+
+
+def test_intervening_on_the_plan_leaves_the_leader_alone_and_equals_the_structural_model():
+    means, cov, probs = _sem_joint()
+    plan = np.array([[[2.0, 0.0]]])  # do(ego x = 2)
+    tiny = 1e-4  # plan tolerance → 0: the intervention is exact
+    cond_mean, cond_cov, _ = condition_on_plans(means, cov, probs, plan, EGO, tiny)
+    mean, got_cov, post = condition_on_plans(means, cov, probs, plan, EGO, tiny, unaffected=np.array([2, 3]))
+    # plain conditioning reads the follower's acceleration as news about its leader: E[l | e = 2] = 1.6
+    assert cond_mean[0, 0, 0, 0] == pytest.approx(1.6, abs=1e-3)
+    # do(ego = 2) in the structural model: leader ~ N(0, 1); reactor = 1 + 0.4 leader + 0.5 z3
+    np.testing.assert_allclose(mean[0, 0, 0], [0.0, 0.0, 1.0, 0.0], atol=1e-3)
+    want = np.diag([1.0, 0.25, 0.4**2 + 0.25, 0.25])
+    want[0, 2] = want[2, 0] = 0.4
+    np.testing.assert_allclose(got_cov[0, 0], want, atol=1e-3)
+    assert post[0, 0] == 1.0 and not np.allclose(cond_cov, got_cov)
+
+
+def test_intervention_is_plain_conditioning_when_the_unaffected_are_independent_of_the_ego():
+    means, cov, probs = _two_agent_mixture()
+    joint = np.zeros((2, 1, 6, 6))  # [ego; other; an independent third agent]
+    joint[..., :4, :4] = cov
+    joint[..., 4:, 4:] = np.array([[1.5, 0.2], [0.2, 0.7]])
+    joint[..., 2:4, 4:] = joint[..., 4:, 2:4] = 0.1  # the third agent correlates with the other only
+    means6 = np.concatenate([means, np.full((2, 1, 2), 3.0)], axis=-1)
+    plans = np.array([[[8.0, 0.2]], [[5.0, -0.3]]])
+    want = condition_on_plans(means6, joint, probs, plans, EGO)
+    got = condition_on_plans(means6, joint, probs, plans, EGO, unaffected=np.array([4, 5]))
+    for w, g in zip(want, got):
+        np.testing.assert_allclose(g, w, atol=1e-4)  # up to the unaffected coordinates' 1 cm jitter
+    assert np.linalg.eigvalsh(got[1][:, 0]).min() > 0
+    with pytest.raises(UserError, match="unaffected"):
+        condition_on_plans(means6, joint, probs, plans, EGO, unaffected=np.array([1, 4]))

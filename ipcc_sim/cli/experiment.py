@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ipcc_sim.cli.outputs import check_outputs
+from ipcc_sim.devices import DEVICE_HELP, DEVICES
 
 HELP = "run an experiment grid (datasets, training runs × seeds, evaluation) and tabulate it"
 
@@ -30,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device",
         default="auto",
-        choices=("auto", "cpu", "cuda"),
-        help="training device: auto (CUDA when available), cpu (force), cuda (default auto)",
+        choices=DEVICES,
+        help=DEVICE_HELP,
     )
     parser.add_argument(
         "--stop-after",

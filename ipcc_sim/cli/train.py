@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ipcc_sim.cli.outputs import check_outputs
+from ipcc_sim.devices import DEVICE_HELP, DEVICES
 
 SPLITS = ("train", "val", "test", "all")
 
@@ -44,8 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device",
         default="auto",
-        choices=("auto", "cpu", "cuda"),
-        help="where to train: auto (CUDA when available, else CPU), cpu (force), cuda (default auto)",
+        choices=DEVICES,
+        help=DEVICE_HELP,
     )
     parser.add_argument("--config", default=None, help="JSON TrainConfig (unknown keys rejected)")
     parser.add_argument(

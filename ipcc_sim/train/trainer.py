@@ -29,6 +29,7 @@ import torch.distributed as dist
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.atomic import atomic_path
 from ipcc_sim.data.torch_dataset import SceneBatch, SceneDataset, collate_scenes
+from ipcc_sim.devices import DEVICES
 from ipcc_sim.errors import UserError
 from ipcc_sim.models import Predictor, build_model, multimode_loss
 from ipcc_sim.models.config import ModelConfig
@@ -140,9 +141,6 @@ def _reduce(vals: list[float]) -> list[float]:
     t = torch.tensor(vals, dtype=torch.float64)
     dist.all_reduce(t)
     return t.tolist()
-
-
-DEVICES = ("auto", "cpu", "cuda")
 
 
 def resolve_device(name: str = "auto") -> torch.device:

@@ -3,6 +3,7 @@
 The figure of record is the conditional planner's p95 step time (target <= 25 ms at A = 10).
 
 Run: .venv/bin/python benchmarks/bench_closed_loop.py [--steps 100] [--predictor cv|checkpoint:PATH]
+[--planner-config JSON]
 (with a checkpoint predictor set OMP_NUM_THREADS=1 on a shared machine: torch's thread pool
 contending with other processes makes each prediction ~8x slower). Beside the wall-clock figures
 each planner row gives its CPU time per step (``time.thread_time``), which other processes on a
@@ -12,6 +13,7 @@ shared machine inflate far less: compare versions by it when the load average is
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 import warnings
@@ -33,6 +35,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--predictor", default="cv")
     ap.add_argument("--planners", default=",".join(PLANNERS))
+    ap.add_argument(
+        "--planner-config", default="{}", help="JSON SamplingConfig overrides for every planner, "
+        "e.g. '{\"condition_leaders\": true}' (planners version 1's conditioning)"
+    )  # fmt: skip
     args = ap.parse_args()
     warnings.filterwarnings("ignore")
     import gymnasium as gym
@@ -57,7 +63,7 @@ def main() -> None:
 
     results = {}
     for name in args.planners.split(","):
-        pl = make_planner(name)
+        pl = make_planner(name, json.loads(args.planner_config))
         env = gym.make(
             "ipcc_sim/Follow-v0", config={"neighbour_radius": 200.0}, predictor=pl.predictor or args.predictor
         ).unwrapped  # A = 10 slots full

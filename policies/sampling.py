@@ -4,8 +4,9 @@ Three ways to get the futures from the observation's joint prediction over [ego;
 - unconditioned (``sampling``, ``sampling-marginal``): one set of samples from the neighbours'
   joint (or block-diagonal) covariance, shared by every plan;
 - conditioned on each plan (``sampling-conditional``): per plan and mode, the neighbours'
-  Gaussian given that the ego drives the plan (exact conditioning, ``ipcc_sim.gaussian.conditioning``)
-  and the mode weights re-weighted by the plan's likelihood under each mode;
+  Gaussian given that the ego drives that plan (exact Gaussian conditioning,
+  ``ipcc_sim.gaussian.conditioning``, with the plan as an intervention: the ego's leaders keep
+  their prediction) and the mode weights re-weighted by the plan's likelihood under each mode;
 - ``sampling-conditional-marginal``: the same with the cross-covariances zeroed, so only the
   mode weights change (what a marginal predictor can offer).
 """
@@ -75,7 +76,7 @@ class SamplingConfig:
         condition_leaders: also condition the ego's leaders (``policies.leaders``: ahead in one
             of its lanes; they do not look back) on its plan. False (default): the plan is an
             intervention and the leaders keep their predicted distribution; True: plain
-            conditioning of every neighbour, the planner of simulator version 4's study.
+            conditioning of every neighbour (planners version 1).
         horizon_steps: plan length (<= the prediction's F).
         margin: (length, width) safety inflation of the ego's box [m].
         discount: per-step weight of later collisions in the risk.

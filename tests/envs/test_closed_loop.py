@@ -212,6 +212,18 @@ def test_report_tabulates_results_files_and_refuses_other_json(tmp_path, capsys)
     assert "bad.json: missing field 'summary'" in capsys.readouterr().err
 
 
+def test_report_restricts_every_file_to_the_first_episodes(tmp_path, capsys):
+    res = run_sweep(families=["follow"], planners=["idm", "sampling-cv"], seeds=[0], episodes=2, max_steps=10)
+    (tmp_path / "r.json").write_text(json.dumps(res))
+    assert main(["closed-loop-report", str(tmp_path / "r.json")]) == 0
+    assert "| follow/idm | none | 2 |" in capsys.readouterr().out
+    assert main(["closed-loop-report", str(tmp_path / "r.json"), "--episodes", "1"]) == 0
+    table = capsys.readouterr().out
+    assert "| follow/idm | none | 1 |" in table and "| follow/idm vs sampling-cv | none | 1 |" in table
+    assert main(["closed-loop-report", str(tmp_path / "r.json"), "--episodes", "0"]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err
+
+
 class _Killed(Exception):
     """Raised by the patched episode runner to stop a sweep part-way, like a kill."""
 

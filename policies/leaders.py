@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ipcc_sim.envs.observation import wrap_angle
+
 #: A neighbour is in a lane when its centre is within this distance of the lane's centre line
 #: (half of highway-env's 4 m lane width) [m] ...
 LEADER_LATERAL = 2.0  # [m]
@@ -43,6 +45,6 @@ def leader_mask(position: np.ndarray, heading: np.ndarray, paths) -> np.ndarray:
         along = off[:, 0] * np.cos(h) + off[:, 1] * np.sin(h)
         near = np.hypot(off[:, 0], off[:, 1])  # ≈ the lateral offset (points PATH_STEP apart)
         ahead = path.arc[k] + along > 0.0
-        aligned = np.abs((np.asarray(heading) - h + np.pi) % (2 * np.pi) - np.pi) < LEADER_HEADING
+        aligned = np.abs(wrap_angle(np.asarray(heading) - h)) < LEADER_HEADING
         out |= ahead & (near < LEADER_LATERAL) & aligned
     return out

@@ -226,7 +226,8 @@ class SamplingPlanner(Planner):
         if cfg.source == "joint" and not cfg.condition_leaders:
             nb = obs["neighbours"][idx].astype(np.float64)
             lead = leader_mask(nb[:, [DX_COL, DY_COL]] + origin, nb[:, HEADING_COL], plans.paths)
-            unaffected = 2 + agent_coords(np.flatnonzero(lead))
+            # valid neighbour a's x, y sit after the ego's in the joint: D index len(EGO_COORDS) + 2a, +1
+            unaffected = len(EGO_COORDS) + agent_coords(np.flatnonzero(lead))
         plan_rel = plans.position - origin  # (C, F, 2)
         mean_o, cov_o, post = condition_on_plans(
             mean, cov, probs[modes], plan_rel, EGO_COORDS, cfg.sigma_plan, cfg.evidence_steps, unaffected

@@ -23,9 +23,12 @@ DEFAULT_SCENES_PER_SHARD = 50
 #: point in the conflict zone, courtesy drawn per driver, the intersection's 1.75 s decision
 #: horizon and three-vehicle contested crossing; 4: every preset: emergency braking past
 #: highway-env's 6 m/s2 down to ``behaviour.brake_max``, which removed the ground-truth
-#: rear-end collisions of dense traffic; ``brake_max = 6`` reproduces version 3); part of a
-#: dataset's identity, so a resume never mixes versions.
-SIMULATOR_VERSION = 4
+#: rear-end collisions of dense traffic; ``brake_max = 6`` reproduces version 3; 5: every
+#: preset: the IDM's jam distance is at least half the two lengths plus ``behaviour.jam_gap``,
+#: and follow starts a placed vehicle no faster than it can stop behind its leader
+#: (``placement_decel``); ``jam_gap = null`` and ``placement_decel = null`` reproduce version 4);
+#: part of a dataset's identity, so a resume never mixes versions.
+SIMULATOR_VERSION = 5
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,11 @@ class BehaviourConfig:
     then each parameter uniformly from its range, then the style's factors are applied.
     ``brake_max`` is not drawn: the physical braking limit every driver may use when the IDM asks
     for more than highway-env's ACC_MAX (6 m/s2); ``brake_max = 6`` reproduces simulator
-    version 3 byte for byte (``ipcc_sim.sim.vehicles.SimVehicle``).
+    version 3 byte for byte (``ipcc_sim.sim.vehicles.SimVehicle``). ``jam_gap`` is not drawn
+    either: the IDM's jam distance (``distance_wanted``, centre to centre) never falls below half
+    the two vehicles' lengths plus this bumper gap, so a short jam distance drawn for two long
+    vehicles does not put their boxes into each other at a standstill; None drops the floor
+    (simulator version 4).
     """
 
     time_wanted: tuple[float, float] = (1.0, 2.0)  # [s] IDM desired time gap
@@ -42,6 +46,7 @@ class BehaviourConfig:
     aggressive_fraction: float = 0.2
     defensive_fraction: float = 0.2
     brake_max: float = 9.0  # [m/s2] emergency braking of every driver (6.0: simulator version 3)
+    jam_gap: float | None = 2.0  # [m] least bumper gap at a standstill (None: simulator version 4)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
@@ -57,6 +62,10 @@ class BehaviourConfig:
             raise UserError(
                 f"behaviour.brake_max: expected a braking limit >= {HIGHWAY_ENV_ACC_MAX} m/s2 "
                 f"(highway-env's ACC_MAX; it only extends braking past it), got {self.brake_max!r}"
+            )
+        if self.jam_gap is not None and not (np.isfinite(self.jam_gap) and self.jam_gap >= 0):
+            raise UserError(
+                f"behaviour.jam_gap: expected a bumper gap >= 0 m (or null: no floor), got {self.jam_gap!r}"
             )
         f = self.aggressive_fraction + self.defensive_fraction
         if not (0 <= self.aggressive_fraction and 0 <= self.defensive_fraction and f <= 1):
@@ -77,6 +86,7 @@ class DriverParams:
     lane_change_min_acc_gain: float
     speed_factor: float
     brake_max: float = HIGHWAY_ENV_ACC_MAX
+    jam_gap: float | None = None
 
 
 def sample_driver(cfg: BehaviourConfig, rng: np.random.Generator) -> DriverParams:
@@ -105,4 +115,4 @@ def sample_driver(cfg: BehaviourConfig, rng: np.random.Generator) -> DriverParam
     lo, hi = cfg.delta
     values["delta"] = float(rng.uniform(lo, hi))
     values["politeness"] = min(values["politeness"], 1.0)
-    return DriverParams(style=style, **values, brake_max=cfg.brake_max)
+    return DriverParams(style=style, **values, brake_max=cfg.brake_max, jam_gap=cfg.jam_gap)

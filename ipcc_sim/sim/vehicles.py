@@ -25,6 +25,7 @@ class SimVehicle(IDMVehicle):
         desired_speed: the speed the driver wants when not yielding [m/s].
         driver: the sampled DriverParams.
         brake_max: emergency braking limit [m/s2] (the driver's, else highway-env's ACC_MAX).
+        jam_gap: least bumper gap the IDM keeps at a standstill [m], or None (no floor).
         accel_noise: optional additive longitudinal acceleration [m/s2] for Monte Carlo rollouts.
         ou_noise: the driver's own OU acceleration noise [m/s2] (stochastic presets).
         stop_distance: while yielding at a stop line, the distance from the front bumper to it
@@ -42,6 +43,7 @@ class SimVehicle(IDMVehicle):
         self.ou_noise = 0.0
         self.noise_rng: np.random.Generator | None = None
         self.brake_max = float(self.ACC_MAX)
+        self.jam_gap: float | None = None
         self.stop_distance: float | None = None
         self.movement: str | None = None
         self.is_yielding = False
@@ -60,6 +62,7 @@ class SimVehicle(IDMVehicle):
         self.POLITENESS = driver.politeness
         self.LANE_CHANGE_MIN_ACC_GAIN = driver.lane_change_min_acc_gain
         self.brake_max = driver.brake_max
+        self.jam_gap = driver.jam_gap
         self.desired_speed = float(driver.speed_factor * road_speed)
         self.target_speed = self.desired_speed
 
@@ -82,6 +85,17 @@ class SimVehicle(IDMVehicle):
         if ego_vehicle is self:
             self._idm_calls.append((front_vehicle, acc))
         return acc
+
+    def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
+        """highway-env's IDM desired gap [m], its jam distance raised to at least half the two
+        lengths plus ``jam_gap``: ``distance_wanted`` is centre to centre, and an aggressive
+        driver's 5.6 m behind another long vehicle left 0.2 m of bumper gap, which OU noise then
+        crept through in a queue (merge moderate, seed 7)."""
+        d_star = super().desired_gap(ego_vehicle, front_vehicle, projected)
+        if self.jam_gap is None or front_vehicle is None:
+            return d_star
+        floor = (ego_vehicle.LENGTH + front_vehicle.LENGTH) / 2.0 + self.jam_gap
+        return d_star + max(floor - self.DISTANCE_WANTED, 0.0)
 
     def _interaction_term(self, front) -> float:
         """The braking [m/s2] the IDM's interaction term asks for behind ``front`` (0 without one):

@@ -89,8 +89,8 @@ class SimVehicle(IDMVehicle):
     def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
         """highway-env's IDM desired gap [m], its jam distance raised to at least half the two
         lengths plus ``jam_gap``: ``distance_wanted`` is centre to centre, and an aggressive
-        driver's 5.6 m behind another long vehicle left 0.2 m of bumper gap, which OU noise then
-        crept through in a queue (merge moderate, seed 7)."""
+        driver's shortest, 5.6 m, leaves 0.2 m between two 5.4 m vehicles, which OU noise crept
+        through at a standstill (merge moderate scene 69, seed 7)."""
         d_star = super().desired_gap(ego_vehicle, front_vehicle, projected)
         if self.jam_gap is None or front_vehicle is None:
             return d_star

@@ -14,7 +14,9 @@ from ipcc_sim.sim.simulate import recorded_steps, simulate_scene
 from ipcc_sim.sim.vehicles import SimVehicle
 from scenarios import get_family, make_config
 
-LEGACY = {"behaviour": {"brake_max": 6.0}}
+#: version 3 = version 4's settings (``tests/sim/test_jam_gap.py``) and highway-env's 6 m/s2 braking
+LEGACY = {"behaviour": {"brake_max": 6.0, "jam_gap": None}}
+LEGACY_FOLLOW = {**LEGACY, "placement_decel": None}
 #: sha256 (first 12 hex digits) of position, heading, velocity and valid of scenes 0 and 1 of
 #: each family under preset ``none``, base seed 7, made by simulator version 3 (commit 011d93f).
 VERSION_3 = {
@@ -33,7 +35,8 @@ def digest(scene) -> str:
 
 @pytest.mark.parametrize("family", sorted(VERSION_3))
 def test_brake_max_6_reproduces_simulator_version_3(family):
-    fam, cfg = get_family(family), make_config(family, {"interaction": "none", **LEGACY})
+    legacy = LEGACY_FOLLOW if family == "follow" else LEGACY
+    fam, cfg = get_family(family), make_config(family, {"interaction": "none", **legacy})
     assert tuple(digest(simulate_scene(fam, cfg, 7, i)) for i in (0, 1)) == VERSION_3[family]
 
 
@@ -41,7 +44,7 @@ def test_dense_follow_scene_that_rear_ended_at_6_ms2_is_collision_free_with_emer
     # follow scene 16 of seed 7: a queue forms in the warm-up and a follower closing at 8 m/s
     # rear-ends its leader at highway-env's 6 m/s2 braking limit (simulator version 3).
     fam = get_family("follow")
-    legacy = simulate_scene(fam, make_config("follow", {"interaction": "none", **LEGACY}), 7, 16)
+    legacy = simulate_scene(fam, make_config("follow", {"interaction": "none", **LEGACY_FOLLOW}), 7, 16)
     cfg = make_config("follow", {"interaction": "none"})
     assert gt_collisions([legacy]) == [True]
     assert gt_collisions([simulate_scene(fam, cfg, 7, 16)]) == [False]

@@ -4,7 +4,9 @@
 futures the ``futures_*`` distribution metrics; null when no scene is valid), ``predictor``,
 ``num_scenes``, ``dataset_id``, ``split``, ``futures`` (what was scored), ``references`` (the
 same metrics of ``cv`` and ``futures-oracle`` on the same scenes), ``skill`` per metric
-(``SKILL_RULE``), ``collisions`` (:func:`collision_rates`) and, for a checkpoint,
+(``SKILL_RULE``), ``rho_vs_futures`` (the predicted ρ of interacting pairs against the futures'
+empirical ρ, ``ipcc_sim.metrics.futures_rho.rho_vs_futures``; null without futures),
+``collisions`` (:func:`collision_rates`) and, for a checkpoint,
 ``checkpoint``, ``checkpoint_epoch``, ``config``, ``cov_repaired`` and ``num_threads``.
 
 ``predictions.npz`` follows docs/predictions.md / ``ipcc_sim.core.prediction``; a checkpoint's
@@ -146,6 +148,7 @@ def score(
         that have futures.
     """
     from ipcc_sim.metrics.futures import HALF_RULE
+    from ipcc_sim.metrics.futures_rho import rho_vs_futures
     from ipcc_sim.predictors import constant_velocity, futures_oracle
 
     prediction.validate()
@@ -170,6 +173,7 @@ def score(
             "samples": [int(f.num_samples) for f in sub_f],
             "half_rule": HALF_RULE,
         }
+    report["rho_vs_futures"] = rho_vs_futures(prediction, scenes, futures)
     if references:
         refs: dict[str, dict[str, float | None]]
         if has.any():

@@ -81,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
     summary = {k: report[k] for k in names}
     if report.get("skill"):
         summary["skill"] = {k: v for k, v in report["skill"].items() if v is not None}
+    if report.get("rho_vs_futures"):
+        keep = ("pearson", "sign_agreement", "yield_true_neg_pred_neg", "n")
+        summary["rho_vs_futures"] = {k: report["rho_vs_futures"][k] for k in keep}
     if "collisions" in report:
         summary["collisions_top1"] = {k: v["top1"] for k, v in report["collisions"]["rates"].items()}
     print(json.dumps(summary, indent=2))

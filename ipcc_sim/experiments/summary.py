@@ -7,7 +7,7 @@ non-PD joint matrices at the best epoch, IPCC sign agreement with the follow/yie
 the covariance memory per scene. Where the evaluated scenes have ground-truth futures: the
 distribution metrics ``ipcc-sim evaluate`` computed and their skill between constant velocity
 (0) and the futures-oracle (1), and the predicted ρ against the futures' empirical ρ
-(:func:`rho_vs_futures`).
+(``ipcc_sim.metrics.futures_rho.rho_vs_futures``, which ``evaluate`` reports too).
 
 Per run also ``per_scene_<split>.json`` (:func:`per_scene_fde`): the per-scene minJointFDE per
 scope, which the pooled bootstrap needs, small enough to commit (the predictions are not).
@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 
 from ipcc_sim.core.futures import SceneFutures
-from ipcc_sim.core.prediction import JointPrediction
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.data.atomic import write_json_atomic, write_text_atomic
 from ipcc_sim.experiments.spec import ExperimentSpec, RunSpec, TableSpec
@@ -63,6 +62,7 @@ def run_summary(
     from ipcc_sim.analysis.signs import sign_summary
     from ipcc_sim.data.predictions import load_predictions
     from ipcc_sim.metrics.compare import subset_scenes
+    from ipcc_sim.metrics.futures_rho import rho_vs_futures
     from ipcc_sim.metrics.registry import get_metric
     from ipcc_sim.models.heads import covariance_values
 
@@ -147,62 +147,6 @@ def _futures_section(report: dict[str, Any]) -> dict[str, Any] | None:
         "oracle": {m: report["references"]["futures-oracle"].get(m) for m in FUTURES_METRICS},
         "cv": {m: report["references"]["cv"].get(m) for m in FUTURES_METRICS},
     }
-
-
-def rho_vs_futures(
-    pred: JointPrediction, scenes: list[Scene], futures: list[SceneFutures | None] | None
-) -> dict[str, Any] | None:
-    """Predicted ρ against the futures' empirical ρ, with the definitions of ``futures_rho_error``.
-
-    Entries: (scene, pair, step) of interacting pairs (a yield label in any sample or a follow
-    label in the logged scene) at steps where the pair's empirical ρ is defined, on the scored
-    half of each scene's futures (``metrics.futures.HALF_RULE``); ρ is the correlation of the
-    two agents' longitudinal positions along their t = 0 headings, predicted under the mixture.
-
-    Returns:
-        ``rho_agreement``'s ``pearson``, ``mae``, ``sign_agreement`` (entries whose empirical ρ
-        is significantly non-zero, Fisher z at 5 %), ``n``, ``n_significant``; and
-        ``yield_true_neg_pred_neg``: among entries of yield pairs (a yield label in any sample)
-        whose empirical ρ < 0, the share whose predicted ρ < 0 (``n_yield_true_neg`` entries).
-        None when no evaluated scene has futures.
-    """
-    from ipcc_sim.analysis.correlation import fisher_significant
-    from ipcc_sim.analysis.signs import rho_agreement
-    from ipcc_sim.metrics.compare import subset_scenes
-    from ipcc_sim.metrics.futures import future_samples
-    from ipcc_sim.metrics.futures_rho import empirical_rho, predicted_rho
-
-    has = np.array([f is not None for f in futures]) if futures is not None else np.zeros(0, bool)
-    if not has.any():
-        return None
-    sub = subset_scenes(pred, has)
-    sc = [s for s, h in zip(scenes, has) if h]
-    fu = [f for f in futures if f is not None]
-    fut = future_samples(sc, fu, sub.means.shape[2], half="score")
-    parts: dict[str, list[np.ndarray]] = {"pred": [], "true": [], "sig": [], "yield": []}
-    for s, (scene, f) in enumerate(zip(sc, fu)):
-        inter = np.triu(fut.interacting[s], 1)  # (A, A), each pair once
-        if not inter.any():
-            continue
-        u = np.stack([np.cos(fut.heading0[s]), np.sin(fut.heading0[s])], -1)  # (A, 2)
-        lon = np.einsum("katd,ad->kat", fut.position[s], u)  # (K, A, T)
-        w = fut.valid[s]
-        rho, ok = empirical_rho(lon, w)  # (A, A, T)
-        count = (w[:, :, None] & w[:, None, :]).sum(0)  # (A, A, T) joint samples
-        sel = ok & inter[..., None]
-        y = np.zeros(inter.shape, bool)
-        a = scene.num_agents
-        y[:a, :a] = f.yield_to.any(0) | f.yield_to.any(0).T
-        parts["pred"].append(predicted_rho(sub, s, u)[sel])
-        parts["true"].append(rho[sel])
-        parts["sig"].append(fisher_significant(rho, count)[sel])
-        parts["yield"].append(np.broadcast_to(y[..., None], sel.shape)[sel])
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
-    out = rho_agreement(cat["pred"], cat["true"], cat["sig"].astype(bool))
-    neg = cat["yield"].astype(bool) & (cat["true"] < 0) & np.isfinite(cat["pred"])
-    out["n_yield_true_neg"] = int(neg.sum())
-    out["yield_true_neg_pred_neg"] = float((cat["pred"][neg] < 0).mean()) if neg.any() else None
-    return out
 
 
 def scope_masks(

@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from ipcc_sim.evaluate import metric_values
 from ipcc_sim.metrics import futures_metric_names, get_futures_metric
 from ipcc_sim.metrics.futures import future_samples, split_halves
 from ipcc_sim.predictors import constant_velocity, futures_oracle, prediction_from_arrays
+from tests.scoring.conftest import PROTO
+
+PROTO_F = PROTO.future_steps
 
 
 def _true_gaussian(w, scale: float = 1.0):
@@ -120,3 +124,40 @@ def test_expected_min_joint_errors_average_the_samples_present_and_skip_empty_on
     np.testing.assert_allclose(got_ade.values, [np.delete(ade[0], 2).mean(), ade[1].mean()], rtol=1e-12)
     np.testing.assert_allclose(got_fde.values[0], np.delete(fde[0], 2).mean(), rtol=1e-12)
     assert list(got_ade.valid) == [True, True] and list(got_fde.valid) == [True, False]
+
+
+def test_rho_vs_futures_agrees_with_the_true_correlation_and_flags_a_flipped_sign(world_factory):
+    from ipcc_sim.evaluate import score
+    from ipcc_sim.metrics.futures_rho import rho_vs_futures
+
+    w = world_factory(S=3, K=64, rho=0.8)  # pair (0, 1) interacting (a yield label), true ρ = 0.8
+    true = rho_vs_futures(_true_gaussian(w), w.scenes, w.futures)
+    assert true["n"] == 3 * PROTO_F and true["mae"] < 0.15 and true["sign_agreement"] == 1.0
+    flipped = w.cov.copy()
+    flipped[..., 0, 2] *= -1
+    flipped[..., 2, 0] *= -1
+    pred = prediction_from_arrays(w.scenes, means=w.means[:, :1], cov=flipped[:, None], probs=np.ones((3, 1)))
+    bad = rho_vs_futures(pred, w.scenes, w.futures)
+    assert bad["sign_agreement"] == 0.0 and bad["mae"] > 1.3
+    # evaluate reports the same figures, and none without futures
+    assert score(_true_gaussian(w), w.scenes, w.futures, references=False, collisions=False)[
+        "rho_vs_futures"
+    ] == pytest.approx(true)
+    assert (
+        score(_true_gaussian(w), w.scenes, None, references=False, collisions=False)["rho_vs_futures"] is None
+    )
+
+
+def test_rho_vs_futures_counts_yield_pairs_whose_true_rho_is_negative(world_factory):
+    from ipcc_sim.metrics.futures_rho import rho_vs_futures
+
+    # one of agents 0 and 1 brakes (a passing order): their positions are anti-correlated
+    w = world_factory(S=3, K=64, rho=0.0, bimodal=True)
+    C = len(w.weights)  # the true mixture: its between-component spread makes ρ < 0
+    cov = np.repeat(w.cov[:, None], C, axis=1)
+    mixture = prediction_from_arrays(w.scenes, means=w.means, cov=cov, probs=np.tile(w.weights, (3, 1)))
+    true = rho_vs_futures(mixture, w.scenes, w.futures)
+    assert true["n_yield_true_neg"] > 0
+    assert true["yield_true_neg_pred_neg"] == 1.0
+    cv = rho_vs_futures(constant_velocity(w.scenes), w.scenes, w.futures)
+    assert cv["yield_true_neg_pred_neg"] == 0.0  # cv predicts ρ = 0 everywhere

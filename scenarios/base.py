@@ -112,7 +112,11 @@ class ScenarioFamily:
     name: str = ""
     config_cls: type[ScenarioConfig] = ScenarioConfig
     enforce_priorities: bool = True
-    gap_acceptance_always: bool = False  # decide by gap acceptance even under preset "none"
+
+    def gap_acceptance_under_none(self, cfg: ScenarioConfig) -> bool:
+        """Whether yielders decide by (deterministic, median) gap acceptance at their stop point
+        even under preset ``none``; else ``none`` keeps highway-env's fixed-priority rule."""
+        return False
 
     def make_road(self, cfg: ScenarioConfig, rng: np.random.Generator) -> LabelledRoad:
         return LabelledRoad(

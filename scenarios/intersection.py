@@ -51,6 +51,9 @@ class IntersectionConfig(ScenarioConfig):
     # leaves time to stop at <= 5 m/s2, and a contested crossing decided after t = 0 then meets
     # inside the 3 s horizon.
     drivers: DriverModelConfig = field(default_factory=lambda: DriverModelConfig(decision_horizon=1.75))
+    #: preset ``none`` only: highway-env's fixed-priority rule instead of stop-point decisions by
+    #: deterministic gap acceptance (simulator version 4 and before)
+    fixed_priority: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -71,6 +74,13 @@ def _rot(angle: float) -> np.ndarray:
 class IntersectionFamily(ScenarioFamily):
     name = "intersection"
     config_cls = IntersectionConfig
+
+    def gap_acceptance_under_none(self, cfg: IntersectionConfig) -> bool:
+        """Yielders wait at their stop point under every preset (deterministic median critical
+        gaps under ``none``) unless ``cfg.fixed_priority``: highway-env's fixed-priority rule
+        brakes a yielder to a halt wherever it is, inside the box too, and a car turning past
+        clipped one (intersection scene 98, seed 7)."""
+        return not cfg.fixed_priority
 
     def make_network(self, cfg: IntersectionConfig) -> RoadNetwork:
         net = RoadNetwork()

@@ -68,7 +68,9 @@ class MergeConfig(ScenarioConfig):
 class MergeFamily(ScenarioFamily):
     name = "merge"
     config_cls = MergeConfig
-    gap_acceptance_always = True  # ramp vehicles decide at the stop line (deterministic under "none")
+
+    def gap_acceptance_under_none(self, cfg: MergeConfig) -> bool:
+        return True  # ramp vehicles decide at the stop line (deterministic under "none")
 
     def make_network(self, cfg: MergeConfig) -> RoadNetwork:
         net = RoadNetwork()

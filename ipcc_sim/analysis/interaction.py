@@ -22,7 +22,6 @@ from typing import NamedTuple
 import numpy as np
 
 from ipcc_sim.collision.boxes import box_collisions
-from ipcc_sim.collision.report import gt_yaw
 from ipcc_sim.core.futures import SceneFutures
 from ipcc_sim.core.scene import Scene
 from ipcc_sim.errors import UserError
@@ -216,23 +215,19 @@ def recombination_collisions(
     Recombined world k takes agent a's future from sample perm_a[k], perm_a an independent
     random permutation of the K samples per agent (each sample used once per agent, so the
     marginals are exactly those of the sampled worlds). Boxes: the scene's length and width,
-    headings derived from each sample's motion (the recorded t=0 heading before an agent first
-    moves), as the ground-truth collision count of the recorded future derives them; the
-    project's box rule (FCL-confirmed), discrete steps.
+    the futures' (the simulator's) headings, as the recorded future's ground-truth collision
+    count uses the recorded ones; the project's box rule (FCL-confirmed), discrete steps.
 
     Returns:
         joint (K,) bool and recombined (K,) bool: the world has a colliding pair at some step.
     """
     K, A = fut.num_samples, fut.num_agents
-    heading0 = scene.heading[:, scene.current_index]  # (A,)
-    fallback = np.broadcast_to(np.where(np.isfinite(heading0), heading0, 0.0), (K, A))
-    yaw = gt_yaw(fut.position, fut.valid, fallback)  # (K, A, F)
-    joint = box_collisions(fut.position, yaw, scene.length, scene.width, fut.valid).collided
+    joint = box_collisions(fut.position, fut.heading, scene.length, scene.width, fut.valid).collided
     perm = np.stack([rng.permutation(K) for _ in range(A)], axis=1)  # (K, A): sample of agent a in world k
     agents = np.arange(A)[None, :]
     recombined = box_collisions(
         fut.position[perm, agents],  # (K, A, F, 2)
-        yaw[perm, agents],
+        fut.heading[perm, agents],
         scene.length,
         scene.width,
         fut.valid[perm, agents],

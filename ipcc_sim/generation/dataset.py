@@ -25,9 +25,10 @@ DEFAULT_SCENES_PER_SHARD = 50
 #: highway-env's 6 m/s2 down to ``behaviour.brake_max``, which removed the ground-truth
 #: rear-end collisions of dense traffic; ``brake_max = 6`` reproduces version 3; 5: every
 #: preset: the IDM's jam distance is at least half the two lengths plus ``behaviour.jam_gap``,
-#: and follow starts a placed vehicle no faster than it can stop behind its leader
-#: (``placement_decel``); ``jam_gap = null`` and ``placement_decel = null`` reproduce version 4);
-#: part of a dataset's identity, so a resume never mixes versions.
+#: follow starts a placed vehicle no faster than it can stop behind its leader
+#: (``placement_decel``), and intersection yielders wait at their stop points under ``none`` too;
+#: ``jam_gap = null``, ``placement_decel = null`` and ``fixed_priority = true`` reproduce
+#: version 4); part of a dataset's identity, so a resume never mixes versions.
 SIMULATOR_VERSION = 5
 
 

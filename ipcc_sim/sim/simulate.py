@@ -128,12 +128,13 @@ def recorded_steps(family, cfg, seed: int) -> Iterator[tuple[int, object, np.ran
 def driver_draws(family, cfg, seed: int, stream: int) -> DriverDraws | None:
     """The driver draws of one stream of a scene, or None where every driver is deterministic.
 
-    The merge always decides at its stop line by gap acceptance (deterministic median critical
-    gap under preset ``none``: the geometry fix); intersection and follow under ``none`` keep
-    highway-env's fixed-priority rule and no noise.
+    The merge and the intersection always decide at their stop points by gap acceptance
+    (deterministic median critical gaps under preset ``none``: the merge's geometry fix, the
+    intersection's since simulator version 5, ``fixed_priority`` gives its old rule back); follow
+    has no priorities, and nobody has noise under ``none``.
     """
     preset = cfg.preset
-    gap = preset["gap_acceptance"] or family.gap_acceptance_always
+    gap = preset["gap_acceptance"] or family.gap_acceptance_under_none(cfg)
     if not (preset["noise"] or gap):
         return None
     return DriverDraws(

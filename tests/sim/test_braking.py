@@ -17,6 +17,7 @@ from scenarios import get_family, make_config
 #: version 3 = version 4's settings (``tests/sim/test_jam_gap.py``) and highway-env's 6 m/s2 braking
 LEGACY = {"behaviour": {"brake_max": 6.0, "jam_gap": None}}
 LEGACY_FOLLOW = {**LEGACY, "placement_decel": None}
+LEGACY_OF = {"follow": LEGACY_FOLLOW, "intersection": {**LEGACY, "fixed_priority": True}, "merge": LEGACY}
 #: sha256 (first 12 hex digits) of position, heading, velocity and valid of scenes 0 and 1 of
 #: each family under preset ``none``, base seed 7, made by simulator version 3 (commit 011d93f).
 VERSION_3 = {
@@ -35,8 +36,7 @@ def digest(scene) -> str:
 
 @pytest.mark.parametrize("family", sorted(VERSION_3))
 def test_brake_max_6_reproduces_simulator_version_3(family):
-    legacy = LEGACY_FOLLOW if family == "follow" else LEGACY
-    fam, cfg = get_family(family), make_config(family, {"interaction": "none", **legacy})
+    fam, cfg = get_family(family), make_config(family, {"interaction": "none", **LEGACY_OF[family]})
     assert tuple(digest(simulate_scene(fam, cfg, 7, i)) for i in (0, 1)) == VERSION_3[family]
 
 

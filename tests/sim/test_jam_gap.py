@@ -1,12 +1,14 @@
 """Simulator version 5: the IDM's jam-distance floor (``behaviour.jam_gap``), follow's capped
-placement speeds (``placement_decel``), and the settings that reproduce version 4."""
+placement speeds (``placement_decel``), the intersection's stop-point decisions under ``none``
+(``fixed_priority``), the ground-truth collision rule, and the settings that reproduce
+version 4."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ipcc_sim.collision import box_collisions
+from ipcc_sim.collision import box_collisions, gt_yaw
 from ipcc_sim.data.storage.counts import gt_collisions
 from ipcc_sim.errors import UserError
 from ipcc_sim.sim.behaviour import BehaviourConfig, sample_driver
@@ -25,9 +27,16 @@ VERSION_4 = {
 }
 
 
+#: the family-specific settings of version 4 (``VERSION_4_SETTINGS`` holds the shared one)
+VERSION_4_FAMILY = {
+    "follow": {"placement_decel": None},
+    "intersection": {"fixed_priority": True},
+    "merge": {},
+}
+
+
 def version_4(family: str) -> dict:
-    extra = {"placement_decel": None} if family == "follow" else {}
-    return {"interaction": "none", **VERSION_4_SETTINGS, **extra}
+    return {"interaction": "none", **VERSION_4_SETTINGS, **VERSION_4_FAMILY[family]}
 
 
 @pytest.mark.parametrize("family", sorted(VERSION_4))
@@ -128,25 +137,43 @@ def test_a_bad_placement_decel_names_the_field(bad):
         make_config("follow", {"placement_decel": bad})
 
 
-def test_the_interaction_index_counts_collisions_by_the_ground_truth_rule():
-    # intersection scene 98 of seed 7 (preset none, version 4): a car turning out past one that
-    # waits at its stop line; the simulator's body headings clip the boxes at one step, the
-    # headings derived from the motion (the recorded future's ground-truth rule) do not. The
-    # index's sampled worlds must count it as the recorded future's count does.
+def _body_and_motion_collide(scene) -> tuple[bool, bool]:
+    H = scene.protocol.history_steps
+    pos, valid = scene.position[None, :, H:], (scene.valid[:, H:] & scene.agent_valid[:, None])[None]
+    size = scene.length[None], scene.width[None]
+    body = box_collisions(pos, np.nan_to_num(scene.heading[None, :, H:]), *size, valid).collided[0]
+    motion = gt_yaw(pos, valid, np.nan_to_num(scene.heading[None, :, H - 1]))
+    return bool(body), bool(box_collisions(pos, motion, *size, valid).collided[0])
+
+
+def test_intersection_yielders_wait_at_their_stop_point_under_none():
+    # intersection scene 98 of seed 7: under highway-env's fixed-priority rule a yielder braked
+    # to a halt inside the box and a car turning past clipped it (the simulator's boxes overlap)
+    fam = get_family("intersection")
+    old = simulate_scene(fam, make_config("intersection", version_4("intersection")), 7, 98)
+    new = simulate_scene(fam, make_config("intersection", {"interaction": "none"}), 7, 98)
+    assert gt_collisions([old]) == [True] and gt_collisions([new]) == [False]
+    assert new.yield_to.any()  # it still yields, now by (deterministic) gap acceptance
+    cfg = make_config("intersection", {"interaction": "none"})
+    assert fam.gap_acceptance_under_none(cfg)
+    assert not fam.gap_acceptance_under_none(make_config("intersection", {"fixed_priority": True}))
+
+
+def test_ground_truth_collisions_use_the_simulators_headings_not_the_motions():
+    # A car's motion runs along heading + slip angle, so headings derived from the motion make
+    # and hide overlaps. Intersection 98 (version 4): the boxes overlap, the motion says not;
+    # intersection 191 (version 5 before the stop-point rule): the reverse, a car creeping up
+    # to its halt swings its motion heading by up to 0.7 rad while its body turns by 0.04.
+    fam = get_family("intersection")
+    old = simulate_scene(fam, make_config("intersection", version_4("intersection")), 7, 98)
+    v5a = make_config("intersection", {"interaction": "none", "fixed_priority": True})
+    creeping = simulate_scene(fam, v5a, 7, 191)
+    assert _body_and_motion_collide(old) == (True, False)
+    assert _body_and_motion_collide(creeping) == (False, True)
+    assert gt_collisions([old, creeping]) == [True, False]
+    # the interaction index's sampled worlds count by the same rule as the recorded future
     from ipcc_sim.analysis.interaction import recombination_collisions
 
-    fam = get_family("intersection")
-    cfg = make_config("intersection", version_4("intersection"))
-    ((scene, fut),) = simulate_episode(fam, cfg, 7, 98, future_samples=2)
-    size = (fut.num_samples, scene.num_agents)
-    by_body = box_collisions(
-        fut.position,
-        fut.heading,
-        np.broadcast_to(scene.length, size),
-        np.broadcast_to(scene.width, size),
-        fut.valid,
-    ).collided
-    assert by_body.all()  # the disagreement this test is about
-    joint, recombined = recombination_collisions(scene, fut, np.random.default_rng(0))
-    assert gt_collisions([scene]) == [False]
-    assert not joint.any() and not recombined.any()
+    ((scene, fut),) = simulate_episode(fam, make_config("intersection", version_4("intersection")), 7, 98, 2)
+    joint, _ = recombination_collisions(scene, fut, np.random.default_rng(0))
+    assert joint.all()

@@ -16,12 +16,16 @@ from ipcc_sim.errors import DataError
 if TYPE_CHECKING:
     from ipcc_sim.data.storage.reader import DatasetReader
 
-#: How ``inspect`` counts ground-truth collisions (the ground-truth row of ``collisions``).
+#: How ``inspect`` counts ground-truth collisions. The boxes take the simulator's recorded
+#: headings: a vehicle's motion runs along heading + slip angle (highway-env's kinematic bicycle),
+#: so headings derived from the motion turn a car creeping to a stop line or cutting a corner by
+#: up to 0.7 rad, which made and hid overlaps (intersection scenes 191 and 98, seed 7). The
+#: collision report derives ground-truth yaw from the motion instead (``GT_YAW_RULE``), the
+#: rule it applies to predictions, which carry no heading.
 GT_COLLISION_RULE = (
     "box rule (FCL-confirmed oriented boxes, penetration > eps) on the recorded future steps of "
-    "agents present at t=0, headings derived from the recorded motion as the collision report "
-    "derives ground-truth yaw (recorded t=0 heading before an agent first moves); a scene "
-    "collides when any pair does at any step"
+    "agents present at t=0, with the recorded (simulator's) headings; a scene collides when any "
+    "pair does at any step"
 )
 
 
@@ -30,7 +34,7 @@ def gt_collisions(scenes: Sequence[Scene]) -> list[bool]:
 
     Scenes are batched per future length F with agents padded (padding is invalid).
     """
-    from ipcc_sim.collision import box_collisions, gt_yaw
+    from ipcc_sim.collision import box_collisions
 
     out = [False] * len(scenes)
     by_f: dict[int, list[int]] = {}
@@ -43,7 +47,7 @@ def gt_collisions(scenes: Sequence[Scene]) -> list[bool]:
         S = len(idx)
         gt = np.zeros((S, A, F, 2))
         valid = np.zeros((S, A, F), dtype=bool)
-        heading0 = np.zeros((S, A))
+        heading = np.zeros((S, A, F))
         length = np.ones((S, A))
         width = np.ones((S, A))
         for b, n in enumerate(idx):
@@ -51,10 +55,9 @@ def gt_collisions(scenes: Sequence[Scene]) -> list[bool]:
             H, a = s.protocol.history_steps, s.num_agents
             gt[b, :a] = s.position[:, H:]
             valid[b, :a] = s.valid[:, H:] & s.agent_valid[:, None]
-            heading0[b, :a] = s.heading[:, H - 1]
+            heading[b, :a] = s.heading[:, H:]
             length[b, :a], width[b, :a] = s.length, s.width
-        yaw = gt_yaw(gt, valid, np.where(np.isfinite(heading0), heading0, 0.0))
-        res = box_collisions(gt, yaw, length, width, valid)
+        res = box_collisions(gt, np.where(valid, np.nan_to_num(heading), 0.0), length, width, valid)
         for b, n in enumerate(idx):
             out[n] = bool(res.collided[b])
     return out

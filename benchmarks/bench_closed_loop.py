@@ -13,7 +13,6 @@ shared machine inflate far less: compare versions by it when the load average is
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 import warnings
@@ -44,7 +43,9 @@ def main() -> None:
     import gymnasium as gym
     import highway_env  # noqa: F401 - registers highway-v0
 
+    from ipcc_sim.config import json_object_arg
     from ipcc_sim.envs import register_envs
+    from ipcc_sim.errors import UserError
     from policies import make_planner
 
     register_envs()
@@ -61,9 +62,13 @@ def main() -> None:
     base_med = float(np.median(base_ms))
     print(f"highway-v0 env.step (baseline)                      {_stats(base_ms)}")
 
+    try:
+        overrides = json_object_arg(args.planner_config, "--planner-config", "planner config")
+    except UserError as exc:
+        raise SystemExit(f"error: {exc}") from None
     results = {}
     for name in args.planners.split(","):
-        pl = make_planner(name, json.loads(args.planner_config))
+        pl = make_planner(name, overrides)
         env = gym.make(
             "ipcc_sim/Follow-v0", config={"neighbour_radius": 200.0}, predictor=pl.predictor or args.predictor
         ).unwrapped  # A = 10 slots full

@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from ipcc_sim.config import json_object_arg
 from ipcc_sim.errors import UserError
 from ipcc_sim.sim.simulate import simulate_scene
 from scenarios import get_family, make_config
@@ -35,29 +36,19 @@ def cpu_seconds(family: str, overrides: dict, scenes: int, seed: int) -> float:
     return time.process_time() - start
 
 
-def _json_arg(text: str, name: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{name}: expected a JSON object of config overrides ({exc})") from None
-    if not isinstance(value, dict):
-        raise UserError(f"{name}: expected a JSON object of config overrides, got {text!r}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", default="intersection")
     p.add_argument("--interaction", default="moderate")
-    p.add_argument("--config", default="{}", help="JSON config overrides measured (default: the defaults)")
-    p.add_argument("--baseline", required=True, help="JSON config overrides of the baseline")
+    p.add_argument("--config", default="{}", help="overrides measured: inline JSON or a JSON file")
+    p.add_argument("--baseline", required=True, help="overrides of the baseline: inline JSON or a JSON file")
     p.add_argument("--scenes", type=int, default=8)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--seed", type=int, default=7)
     args = p.parse_args(argv)
     try:
-        a = {"interaction": args.interaction, **_json_arg(args.config, "--config")}
-        b = {"interaction": args.interaction, **_json_arg(args.baseline, "--baseline")}
+        a = {"interaction": args.interaction, **json_object_arg(args.config, "--config")}
+        b = {"interaction": args.interaction, **json_object_arg(args.baseline, "--baseline")}
         make_config(args.family, a), make_config(args.family, b)  # bad overrides fail here
         cpu_seconds(args.family, a, 1, args.seed)  # warm-up: imports, caches
         run = lambda overrides: cpu_seconds(args.family, overrides, args.scenes, args.seed)  # noqa: E731

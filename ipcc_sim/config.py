@@ -109,3 +109,19 @@ def load_json(path: str | Path, what: str = "config") -> dict[str, Any]:
     if not isinstance(data, dict):
         raise UserError(f"{path}: expected a JSON object at the top level")
     return data
+
+
+def json_object_arg(value: str | None, flag: str, what: str = "config") -> dict[str, Any]:
+    """A command-line JSON object given inline (``'{"a": 1}'``) or as a file path; ``{}`` when
+    empty. UserError naming ``flag`` (or the file) when it is not a JSON object."""
+    if not value:
+        return {}
+    if not value.lstrip().startswith("{"):
+        return load_json(value, what)
+    try:
+        data = json.loads(value)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{flag}: not a JSON object ({exc})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{flag}: expected a JSON object")
+    return data

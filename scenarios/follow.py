@@ -97,6 +97,7 @@ def cap_closing_speeds(queue: list, decel: float) -> None:
     Placement drew speeds independently: a follower 4 m behind a leader 6 m/s slower rear-ended
     it in the warm-up even at 9 m/s2, the whole queue braking at once (follow scene 117, seed 7).
     Front to back, so a slowed leader also slows the vehicles behind it. Consumes no draws.
+    Gaps are bumper to bumper along x [m] (follow's lanes are straight along +x).
     """
     for rear, front in zip(queue[-2::-1], queue[:0:-1]):
         gap = front.position[0] - rear.position[0] - (front.LENGTH + rear.LENGTH) / 2.0

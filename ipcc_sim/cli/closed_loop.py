@@ -59,25 +59,6 @@ def _names(value: str, all_names, what: str) -> list[str]:
     return names
 
 
-def _planner_config(value: str | None) -> dict:
-    import json
-
-    from ipcc_sim.config import load_json
-    from ipcc_sim.errors import UserError
-
-    if not value:
-        return {}
-    if not value.lstrip().startswith("{"):
-        return load_json(value, "planner config")
-    try:
-        cfg = json.loads(value)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"--planner-config: not a JSON object ({exc})") from None
-    if not isinstance(cfg, dict):
-        raise UserError("--planner-config: expected a JSON object")
-    return cfg
-
-
 def run(args: argparse.Namespace) -> int:
     import time
 
@@ -96,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(
             f"--seed: expected an integer or a comma list of integers, got {args.seed!r}"
         ) from None
-    planner_config = _planner_config(args.planner_config)
+    from ipcc_sim.config import json_object_arg
+
+    planner_config = json_object_arg(args.planner_config, "--planner-config", "planner config")
     if args.max_steps < 1:
         raise UserError("--max-steps must be >= 1")
     if args.video and not args.video.lower().endswith((".gif", ".mp4")):

@@ -92,10 +92,12 @@ def test_bad_specs_are_refused_naming_the_field(change: dict, expect: str) -> No
 def test_paper_contested_is_the_issue_13_grid_with_the_strong_schedule() -> None:
     spec = load_spec("paper_contested")
     grid = spec.grid((10, 30))
-    assert len(grid) == 13 * 3 and list(spec.seeds) == [0, 1, 2]
+    assert len(grid) == 16 * 3 and list(spec.seeds) == [0, 1, 2]
     contested = ("merge_contested", "intersection_contested")
     main = {"marginal", "ipcc", "ipcc_pd", "ipcc_lon", "cum"}
-    ablations = {"ipcc_mlp", "ipcc_reg0", "ipcc_reg1e-5", "ipcc_reg1e-3"}
+    decoupled = {"marginal_decoupled", "ipcc_pd_decoupled", "ipcc_decoupled"}
+    ablations = {"ipcc_mlp", "ipcc_reg0", "ipcc_reg1e-5", "ipcc_reg1e-3"} | decoupled
+    assert {r.name for r in grid if r.config.nll_mean_grad == 0.0} == decoupled
     assert {n for n in spec.runs if spec.run_data(n) == contested} == main | ablations
     assert all(spec.baseline_of(n) == "marginal" for n in main | ablations)
     for preset in ("moderate", "none"):
@@ -138,6 +140,25 @@ def test_an_experiment_record_from_before_the_new_keys_is_the_same_experiment(tm
     changed = spec_from_dict({**old, "seeds": [0, 1]}, "x")
     with pytest.raises(UserError, match=r"changed: \['seeds'\]"):
         check_experiment_file(changed, tmp_path, write=False)
+
+
+def test_a_grid_may_gain_runs_but_not_change_or_lose_one(tmp_path: Path) -> None:
+    from ipcc_sim.experiments.runner import check_experiment_file
+
+    spec = load_spec("paper_contested")
+    check_experiment_file(spec, tmp_path)  # records it
+    d = spec.to_dict()
+    extra = {**d["runs"]["marginal"], "train": {"nll_mean_grad": 0.0}}
+    grown = spec_from_dict({**d, "runs": {**d["runs"], "marginal_x": extra}}, "x")
+    check_experiment_file(grown, tmp_path, write=False)  # a new run: the same experiment
+    edited = {**d["runs"], "cum": {**d["runs"]["cum"], "train": {"nll_mean_grad": 0.0}}}
+    with pytest.raises(UserError, match=r"changed: \['runs.cum'\]"):
+        check_experiment_file(spec_from_dict({**d, "runs": edited}, "x"), tmp_path, write=False)
+    fewer = {k: v for k, v in d["runs"].items() if k != "cum"}
+    tables = [{**t, "runs": [r for r in t["runs"] if r != "cum"]} for t in d["tables"]]
+    with pytest.raises(UserError, match=r"changed: \['runs.cum'\]"):
+        smaller = spec_from_dict({**d, "runs": fewer, "tables": tables}, "x")
+        check_experiment_file(smaller, tmp_path, write=False)
 
 
 def test_cli_reports_a_bad_spec_file_without_traceback(tmp_path: Path, capsys) -> None:

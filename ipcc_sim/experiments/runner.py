@@ -29,6 +29,7 @@ from typing import Any
 from ipcc_sim.data.atomic import write_json_atomic, write_text_atomic
 from ipcc_sim.errors import UserError
 from ipcc_sim.experiments.spec import ExperimentSpec, RunSpec
+from ipcc_sim.train import TrainConfig
 
 #: Spec keys that may change between a run of the experiment and its continuation.
 EDITABLE_KEYS = ("description", "tables")
@@ -74,8 +75,9 @@ def prepare_data(
 
 def check_experiment_file(spec: ExperimentSpec, out: Path, write: bool = True) -> None:
     """Refuse ``spec`` if ``out/experiment.json`` holds another experiment (only EDITABLE_KEYS may
-    differ; the record is read through the spec loader, so keys added later with their defaults
-    do not count as changes); then (``write``) record ``spec`` there."""
+    differ, and runs may be added but not changed or removed, so a grid grows without retraining
+    what it has; the record is read through the spec loader, so keys added later with their
+    defaults do not count as changes); then (``write``) record ``spec`` there."""
     from ipcc_sim.config import load_json
     from ipcc_sim.experiments.spec import spec_from_dict
 
@@ -84,8 +86,12 @@ def check_experiment_file(spec: ExperimentSpec, out: Path, write: bool = True) -
     if path.is_file():
         old = spec_from_dict(load_json(path, "experiment record"), str(path)).to_dict()
         changed = sorted(
-            k for k in set(old) | set(new) if k not in EDITABLE_KEYS and old.get(k) != new.get(k)
+            k
+            for k in set(old) | set(new)
+            if k not in EDITABLE_KEYS and k != "runs" and old.get(k) != new.get(k)
         )
+        new_runs = new.get("runs", {})
+        changed += [f"runs.{r}" for r, d in old.get("runs", {}).items() if new_runs.get(r) != d]
         if changed:
             raise UserError(
                 f"{path}: this directory holds experiment {old.get('name')!r} with other settings "
@@ -235,7 +241,8 @@ def execute_run(
     d.mkdir(parents=True, exist_ok=True)
     cfg_path = d / "train_config.json"
     cfg_text = json.dumps(run.config.to_dict(), indent=2, sort_keys=True)
-    if cfg_path.is_file() and cfg_path.read_text() != cfg_text:
+    # read through the loader: keys added since the run started take their (reproducing) defaults
+    if cfg_path.is_file() and TrainConfig.from_dict(json.loads(cfg_path.read_text())) != run.config:
         raise UserError(f"{cfg_path}: the run was started with another config; use a new --out")
     write_text_atomic(cfg_path, cfg_text)
     dataset_id = ",".join(str(Path(p).resolve()) for p in data_dirs)

@@ -36,6 +36,9 @@ class TrainConfig:
             ``wta`` (winner takes all: only the mode with the smallest joint ADE + FDE gets the
             NLL, and the mode probabilities learn to pick it by cross-entropy) or ``wta_posterior``
             (the winner gets the NLL, the mode probabilities learn the posterior).
+        nll_mean_grad: scale of the NLL term's gradient on the predicted means, in [0, 1]: 1 (the
+            default of every earlier run) is the plain likelihood, 0 lets the means learn only
+            from the ADE/FDE term (the NLL then trains σ, ρ and the mode probabilities).
         val_fraction: share of scenes held out for validation when no val split is given.
         num_threads: torch intra-op threads per process.
         max_lanes, max_lane_points: lane map truncation in the dataset.
@@ -56,6 +59,7 @@ class TrainConfig:
     entropy_weight: float = 0.0
     ade_fde_weight: float = 1.0
     mode_assignment: str = "posterior"
+    nll_mean_grad: float = 1.0
     val_fraction: float = 0.1
     num_threads: int = 1
     max_lanes: int = 32
@@ -76,6 +80,8 @@ class TrainConfig:
             raise UserError(
                 f"train.mode_assignment must be one of {MODE_ASSIGNMENTS}, got {self.mode_assignment!r}"
             )
+        if not 0 <= self.nll_mean_grad <= 1:
+            raise UserError(f"train.nll_mean_grad must be in [0, 1], got {self.nll_mean_grad}")
         if not 0 <= self.val_fraction < 1:
             raise UserError(f"train.val_fraction must be in [0, 1), got {self.val_fraction}")
 
@@ -86,6 +92,7 @@ class TrainConfig:
             entropy=self.entropy_weight,
             ade_fde=self.ade_fde_weight,
             assignment=self.mode_assignment,
+            nll_mean_grad=self.nll_mean_grad,
         )
 
     def to_dict(self) -> dict[str, Any]:

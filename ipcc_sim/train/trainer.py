@@ -208,7 +208,10 @@ RESUMABLE_CHANGES = ("epochs", "progress")
 
 
 def _resume_key(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in d.items() if k not in RESUMABLE_CHANGES}
+    """A config as resuming compares it: read through the config loader (keys added since the
+    run started take their defaults, which reproduce it), less the RESUMABLE_CHANGES."""
+    full = TrainConfig.from_dict(d).to_dict()
+    return {k: v for k, v in full.items() if k not in RESUMABLE_CHANGES}
 
 
 def _check_protocol(cfg: ModelConfig, ds: SceneDataset) -> None:

@@ -90,3 +90,22 @@ def test_posterior_weights_follow_the_mode_likelihood(scenes_factory):
         pred.means = means
         lo = multimode_loss(pred, batch.future, batch.future_valid, LossWeights())
     assert (lo.log_lik.argmax(-1) == 1).all()
+
+
+def test_nll_mean_grad_scales_only_the_likelihoods_gradient_on_the_means(scenes_factory):
+    batch, model = _setup(scenes_factory, head="ipcc_pd")
+    pred = model(batch)
+    grads, values = {}, {}
+    for g in (1.0, 0.5, 0.0):
+        w = LossWeights(kl=0.0, entropy=0.0, ade_fde=0.0, nll_mean_grad=g)
+        lo = multimode_loss(pred, batch.future, batch.future_valid, w)
+        (grads[g],) = torch.autograd.grad(lo.total, pred.means, retain_graph=True)
+        values[g] = lo.total.detach()
+    torch.testing.assert_close(values[0.0], values[1.0])  # the loss's value is unchanged
+    assert float(grads[1.0].abs().max()) > 0
+    torch.testing.assert_close(grads[0.5], 0.5 * grads[1.0])
+    assert float(grads[0.0].abs().max()) == 0.0  # decoupled: the NLL sends nothing to the means
+    # the displacement term still trains them, and the NLL still trains the covariance
+    lo = multimode_loss(pred, batch.future, batch.future_valid, LossWeights(ade_fde=1.0, nll_mean_grad=0.0))
+    (gm, gc) = torch.autograd.grad(lo.total, (pred.means, pred.cov))
+    assert float(gm.abs().max()) > 0 and float(gc.abs().max()) > 0

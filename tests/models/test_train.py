@@ -33,6 +33,8 @@ def test_config_rejects_unknown_keys_at_every_level():
         TrainConfig.from_dict({"model": {"hed": "ipcc"}})
     with pytest.raises(UserError, match="model.head"):
         ModelConfig(head="nope")
+    with pytest.raises(UserError, match=r"train.nll_mean_grad must be in \[0, 1\], got 2"):
+        TrainConfig.from_dict({"nll_mean_grad": 2})
 
 
 def test_config_round_trips_through_a_plain_dict():
@@ -119,6 +121,21 @@ def test_resume_refuses_a_different_config(tmp_path, scenes_factory):
     train(_cfg(1), scenes, [], tmp_path / "run")
     with pytest.raises(UserError, match="different config"):
         train(_cfg(2, lr=1e-2), scenes, [], tmp_path / "run")
+
+
+def test_a_run_saved_before_a_config_key_existed_resumes(tmp_path, scenes_factory):
+    scenes = scenes_factory(4)
+    train(_cfg(1), scenes, [], tmp_path / "run")
+    last = tmp_path / "run" / "last.pt"
+    ck = torch.load(last, weights_only=True)
+    del ck["config"]["nll_mean_grad"]  # as every checkpoint before the key was added
+    torch.save(ck, last)
+    assert train(_cfg(2), scenes, [], tmp_path / "run").epochs_run == 1
+    ck = torch.load(last, weights_only=True)
+    ck["config"]["nll_mean_grad"] = 0.0  # a different value is still a different run
+    torch.save(ck, last)
+    with pytest.raises(UserError, match="different config"):
+        train(_cfg(3), scenes, [], tmp_path / "run")
 
 
 def test_non_finite_batches_are_skipped_and_counted(tmp_path, scenes_factory, monkeypatch):

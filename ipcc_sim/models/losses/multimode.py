@@ -16,11 +16,19 @@ over them; padded/missing agents never enter). Then
 - ADE/FDE term: the min-mode (by joint ADE + FDE) displacement errors [m], FDE at the last
   future step for agents valid there.
 
+``nll_mean_grad`` scales the NLL term's gradient on the means (its value is unchanged): 1 is
+the plain likelihood; 0 decouples them — the means learn only from the ADE/FDE term, as a
+regression head does, and the NLL trains σ, ρ, the cross-agent terms and the mode
+probabilities around them. The likelihood's mean gradient is (x − μ)/σ²: once σ is small it
+outweighs the displacement term, and an agent the model cannot yet fit is given a large σ
+instead of a better mean.
+
 Scenes without any valid future agent-step get weight 0 (they have no evidence).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -42,6 +50,7 @@ class LossWeights:
     entropy: float = 0.0
     ade_fde: float = 1.0
     assignment: str = "posterior"
+    nll_mean_grad: float = 1.0
 
 
 @dataclass
@@ -99,7 +108,12 @@ def multimode_loss(
     pred: JointGaussian, future: torch.Tensor, future_valid: torch.Tensor, weights: LossWeights
 ) -> LossOutput:
     """The training loss (see module docstring); future (B, A, F, 2), future_valid (B, A, F)."""
-    ll, not_pd, step_has = scene_log_likelihood(pred, future, future_valid)
+    g = weights.nll_mean_grad
+    nll_pred = pred
+    if g != 1.0:  # same values, the means' gradient scaled by g
+        m = pred.means
+        nll_pred = dataclasses.replace(pred, means=m.detach() + g * (m - m.detach()))
+    ll, not_pd, step_has = scene_log_likelihood(nll_pred, future, future_valid)
     valid = future_valid & pred.agent_valid[..., None]  # (B, A, F)
     n_obs = valid.sum((1, 2)).to(ll.dtype)  # (B,)
     has = n_obs > 0

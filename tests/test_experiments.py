@@ -142,6 +142,20 @@ def test_an_experiment_record_from_before_the_new_keys_is_the_same_experiment(tm
         check_experiment_file(changed, tmp_path, write=False)
 
 
+def test_a_run_recorded_before_a_config_key_existed_continues(tmp_path: Path) -> None:
+    from ipcc_sim.experiments.runner import check_run_config
+
+    cfg = load_spec("paper_contested").grid((10, 30))[0].config
+    path = tmp_path / "train_config.json"
+    old = cfg.to_dict()
+    del old["nll_mean_grad"]  # as every run recorded before the key was added
+    path.write_text(json.dumps(old))
+    check_run_config(path, cfg)  # the same run
+    path.write_text(json.dumps({**old, "lr": 1.0}))
+    with pytest.raises(UserError, match="started with another config"):
+        check_run_config(path, cfg)
+
+
 def test_a_grid_may_gain_runs_but_not_change_or_lose_one(tmp_path: Path) -> None:
     from ipcc_sim.experiments.runner import check_experiment_file
 

@@ -240,11 +240,8 @@ def execute_run(
     d = out / run.key
     d.mkdir(parents=True, exist_ok=True)
     cfg_path = d / "train_config.json"
-    cfg_text = json.dumps(run.config.to_dict(), indent=2, sort_keys=True)
-    # read through the loader: keys added since the run started take their (reproducing) defaults
-    if cfg_path.is_file() and TrainConfig.from_dict(json.loads(cfg_path.read_text())) != run.config:
-        raise UserError(f"{cfg_path}: the run was started with another config; use a new --out")
-    write_text_atomic(cfg_path, cfg_text)
+    check_run_config(cfg_path, run.config)
+    write_text_atomic(cfg_path, json.dumps(run.config.to_dict(), indent=2, sort_keys=True))
     dataset_id = ",".join(str(Path(p).resolve()) for p in data_dirs)
     last = d / "last.pt"
     if not _finished_training(last, run.config.epochs):
@@ -276,6 +273,14 @@ def execute_run(
     export_weights(d / "best.pt", d / "model.pt", card={"experiment": spec.name, "run": run.key})
     write_json_atomic(d / "summary.json", summary)
     return run.key
+
+
+def check_run_config(path: Path, config: TrainConfig) -> None:
+    """Refuse to continue a run whose recorded ``train_config.json`` is another config. The record
+    is read through the config loader: keys added since the run started take their defaults,
+    which reproduce it."""
+    if path.is_file() and TrainConfig.from_dict(json.loads(path.read_text()), str(path)) != config:
+        raise UserError(f"{path}: the run was started with another config; use a new --out")
 
 
 def _finished_training(last: Path, epochs: int) -> bool:

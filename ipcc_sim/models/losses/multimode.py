@@ -19,9 +19,8 @@ over them; padded/missing agents never enter). Then
 ``nll_mean_grad`` scales the NLL term's gradient on the means (its value is unchanged): 1 is
 the plain likelihood; 0 decouples them — the means learn only from the ADE/FDE term, as a
 regression head does, and the NLL trains σ, ρ, the cross-agent terms and the mode
-probabilities around them. The likelihood's mean gradient is (x − μ)/σ²: once σ is small it
-outweighs the displacement term, and an agent the model cannot yet fit is given a large σ
-instead of a better mean.
+probabilities around them. Why it can matter: the likelihood's mean gradient is
+(x − μ)/σ², which outweighs the displacement term once σ is small (docs/model.md measures it).
 
 Scenes without any valid future agent-step get weight 0 (they have no evidence).
 """

@@ -26,7 +26,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--models", nargs="+", required=True, help="NAME=CHECKPOINT pairs")
     p.add_argument("--data", nargs="+", required=True, help="dataset directories, each scored alone")
-    p.add_argument("--split", default="all", help="split to score (default: all)")
+    p.add_argument("--split", default="all", choices=("train", "val", "test", "all"), help="split to score")
     p.add_argument("--out", required=True, help="JSON file")
     args = p.parse_args()
     torch.set_num_threads(1)

@@ -43,7 +43,8 @@ MODE_ASSIGNMENTS = ("posterior", "wta", "wta_posterior")
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the loss terms (NLL has weight 1) and the mode assignment (MODE_ASSIGNMENTS)."""
+    """Weights of the loss terms (NLL has weight 1), the mode assignment (MODE_ASSIGNMENTS) and
+    ``nll_mean_grad``, the dimensionless scale in [0, 1] of the NLL's gradient on the means."""
 
     kl: float = 1.0
     entropy: float = 0.0
@@ -110,7 +111,7 @@ def multimode_loss(
     g = weights.nll_mean_grad
     nll_pred = pred
     if g != 1.0:  # same values, the means' gradient scaled by g
-        m = pred.means
+        m = pred.means  # (B, M, A, F, 2) [m]
         nll_pred = dataclasses.replace(pred, means=m.detach() + g * (m - m.detach()))
     ll, not_pd, step_has = scene_log_likelihood(nll_pred, future, future_valid)
     valid = future_valid & pred.agent_valid[..., None]  # (B, A, F)
